@@ -1,0 +1,239 @@
+"""Value types passed between the stages of the closed loop.
+
+Units are SI throughout: metres, seconds, radians, m/s, m/s^2.
+
+Frames:
+    map frame: the network's Cartesian frame (SUMO's x east, y north), metres.
+    heading: radians, counter-clockwise from the map's +x axis, wrapped to (-pi, pi].
+    ego frame: origin at the ego's box centre, x forward along its heading, y to the left.
+
+Positions of road users are the centre of their footprint box (not SUMO's front bumper).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+FloatArray = npt.NDArray[np.float64]
+
+
+def _frozen_array(values: object, shape_tail: tuple[int, ...], name: str) -> FloatArray:
+    arr = np.array(values, dtype=np.float64)
+    if arr.ndim != 1 + len(shape_tail) or arr.shape[1:] != shape_tail:
+        raise ValueError(f"{name}: expected shape [N, {', '.join(map(str, shape_tail))}]"
+                         f" got {arr.shape}")
+    arr.setflags(write=False)
+    return arr
+
+
+class VehicleSignal(enum.IntFlag):
+    """Signal lamps of a road user, bit-compatible with SUMO's vehicle signal bits."""
+
+    NONE = 0
+    BLINKER_RIGHT = 1
+    BLINKER_LEFT = 2
+    BLINKER_EMERGENCY = 4
+    BRAKE_LIGHT = 8
+
+
+@dataclass(frozen=True, slots=True)
+class EgoState:
+    """State of the ego car.
+
+    Attributes:
+        x_m, y_m: box centre in the map frame.
+        heading_rad: heading in the map frame.
+        speed_mps: longitudinal speed (never negative: the ego does not reverse).
+        yaw_rate_radps: d(heading)/dt.
+        accel_long_mps2: longitudinal acceleration.
+        accel_lat_mps2: lateral (centripetal) acceleration, positive to the left.
+        road_wheel_angle_rad: front road-wheel steering angle, positive to the left.
+        length_m, width_m: footprint box.
+    """
+
+    x_m: float
+    y_m: float
+    heading_rad: float
+    speed_mps: float
+    yaw_rate_radps: float = 0.0
+    accel_long_mps2: float = 0.0
+    accel_lat_mps2: float = 0.0
+    road_wheel_angle_rad: float = 0.0
+    length_m: float = 4.6
+    width_m: float = 1.85
+
+    def __post_init__(self) -> None:
+        for name in ("x_m", "y_m", "heading_rad", "speed_mps", "yaw_rate_radps",
+                     "accel_long_mps2", "accel_lat_mps2", "road_wheel_angle_rad"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"EgoState.{name} must be finite, got {getattr(self, name)}")
+        if self.speed_mps < 0.0:
+            raise ValueError(f"EgoState.speed_mps must be >= 0, got {self.speed_mps}")
+        if self.length_m <= 0.0 or self.width_m <= 0.0:
+            raise ValueError("EgoState footprint must be positive")
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class RoadUsers:
+    """Every road user other than the ego, as arrays over users (struct of arrays).
+
+    Attributes:
+        ids: user ids, length N.
+        xy_m: [N, 2] box centres in the map frame.
+        heading_rad: [N] headings.
+        speed_mps: [N] speeds.
+        accel_mps2: [N] longitudinal accelerations.
+        length_m, width_m: [N] footprint boxes.
+        signals: [N] int, VehicleSignal bits.
+        lane_ids: length N, the lane each user is on ('' when unknown); map matching of
+            the simulator, which the synthetic drivers use as "which lane I see it in".
+        lane_pos_m: [N] distance of the box *front* from the start of that lane.
+        kinds: length N, e.g. 'passenger', 'truck', 'motorcycle'.
+    """
+
+    ids: tuple[str, ...]
+    xy_m: FloatArray
+    heading_rad: FloatArray
+    speed_mps: FloatArray
+    accel_mps2: FloatArray
+    length_m: FloatArray
+    width_m: FloatArray
+    signals: npt.NDArray[np.int64]
+    lane_ids: tuple[str, ...]
+    lane_pos_m: FloatArray
+    kinds: tuple[str, ...]
+
+    def __post_init__(self) -> None:
+        n = len(self.ids)
+        object.__setattr__(self, "xy_m", _frozen_array(self.xy_m, (2,), "RoadUsers.xy_m"))
+        for name in ("heading_rad", "speed_mps", "accel_mps2", "length_m", "width_m",
+                     "lane_pos_m"):
+            arr = _frozen_array(getattr(self, name), (), f"RoadUsers.{name}")
+            if arr.shape != (n,):
+                raise ValueError(f"RoadUsers.{name}: expected shape [{n}], got {arr.shape}")
+            object.__setattr__(self, name, arr)
+        sig = np.array(self.signals, dtype=np.int64)
+        sig.setflags(write=False)
+        object.__setattr__(self, "signals", sig)
+        if self.xy_m.shape[0] != n or sig.shape != (n,):
+            raise ValueError("RoadUsers: arrays disagree with len(ids)")
+        if len(self.lane_ids) != n or len(self.kinds) != n:
+            raise ValueError("RoadUsers: lane_ids/kinds disagree with len(ids)")
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    @staticmethod
+    def empty() -> RoadUsers:
+        z = np.zeros(0)
+        return RoadUsers((), np.zeros((0, 2)), z, z, z, z, z, np.zeros(0, np.int64), (), z, ())
+
+
+@dataclass(frozen=True, slots=True)
+class TrafficSignal:
+    """State of one signal controller: one character per controlled link, SUMO's
+    convention ('G' protected green, 'g' permissive green, 'y' amber, 'r' red, ...)."""
+
+    id: str
+    state: str
+
+
+@dataclass(frozen=True, slots=True)
+class WorldState:
+    """Everything the simulator knows at one tick, in the map frame.
+
+    Attributes:
+        time_s: simulated time since the ego entered the scene.
+        ego: the ego car.
+        others: every other road user.
+        signals: traffic-signal controllers, keyed by id.
+        ego_lane_id: the lane the simulator maps the ego to ('' when off any lane).
+    """
+
+    time_s: float
+    ego: EgoState
+    others: RoadUsers
+    signals: tuple[TrafficSignal, ...] = ()
+    ego_lane_id: str = ""
+
+    def signal(self, tls_id: str) -> str:
+        for s in self.signals:
+            if s.id == tls_id:
+                return s.state
+        raise KeyError(tls_id)
+
+
+@dataclass(frozen=True, slots=True)
+class DriverInput:
+    """What the human (or a policy standing in for one) does with the controls.
+
+    Attributes:
+        steering_wheel_angle_rad: hand-wheel angle, positive to the left.
+        gas: accelerator pedal travel, 0 (released) to 1 (floored).
+        brake: brake pedal travel, 0 (released) to 1 (full braking).
+    """
+
+    steering_wheel_angle_rad: float
+    gas: float
+    brake: float
+
+    def __post_init__(self) -> None:
+        if not math.isfinite(self.steering_wheel_angle_rad):
+            raise ValueError("DriverInput.steering_wheel_angle_rad must be finite")
+        for name in ("gas", "brake"):
+            v = getattr(self, name)
+            if not (0.0 <= v <= 1.0):
+                raise ValueError(f"DriverInput.{name} must be in [0, 1], got {v}")
+
+
+@dataclass(frozen=True, slots=True)
+class AppliedControl:
+    """What the vehicle executes this tick, after any co-pilot correction.
+
+    Attributes:
+        road_wheel_angle_rad: commanded front road-wheel angle, positive to the left.
+        accel_mps2: commanded longitudinal acceleration (negative brakes).
+    """
+
+    road_wheel_angle_rad: float
+    accel_mps2: float
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.road_wheel_angle_rad) and math.isfinite(self.accel_mps2)):
+            raise ValueError("AppliedControl must be finite")
+
+
+class Outcome(enum.StrEnum):
+    """How an episode ended."""
+
+    GOAL = "goal"
+    COLLISION = "collision"
+    OFFROAD = "offroad"
+    TIMEOUT = "timeout"
+
+
+class Manoeuvre(enum.StrEnum):
+    """What the ego does at the junction, derived from its entry and exit headings."""
+
+    LEFT = "left"
+    RIGHT = "right"
+    STRAIGHT = "straight"
+    U_TURN = "u_turn"
+
+
+@dataclass(frozen=True, slots=True)
+class TickRecord:
+    """One row of the episode's state trace."""
+
+    time_s: float
+    ego: EgoState
+    driver: DriverInput
+    control: AppliedControl
+    ttc_s: float
+    n_others: int
+    extras: dict[str, float] = field(default_factory=dict)

@@ -1,0 +1,346 @@
+"""Scenario files: YAML loaded strictly into frozen config dataclasses.
+
+A scenario names a network (a library intersection or a user's ``.net.xml``), the ego's
+route, background traffic, the signal programme, the driver profile, and the sections
+that later stages read (sensors, weather, faults, assistance).
+
+Loading is strict: YAML is read with the safe loader (no object construction), unknown
+keys, wrong types and impossible values are errors that name the file and the field.
+Validation is done by pydantic in strict JSON mode over these plain dataclasses.
+"""
+
+from __future__ import annotations
+
+import enum
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+from pydantic import ConfigDict, TypeAdapter, ValidationError
+
+from testbed.datatypes import Manoeuvre
+from testbed.errors import InputError
+
+_STRICT = ConfigDict(extra="forbid")
+
+#: Library networks live here: ``scenarios/networks/<name>/network.yaml``.
+LIBRARY_DIR = Path(__file__).resolve().parents[1] / "scenarios" / "networks"
+
+
+class Backend(enum.StrEnum):
+    SUMO = "sumo"
+    HIGHWAY = "highway"
+
+
+class Mode(enum.StrEnum):
+    DRIVER_ONLY = "driver-only"
+    ASSISTED = "assisted"
+
+
+class Weather(enum.StrEnum):
+    CLEAR = "clear"
+    RAIN = "rain"
+    NIGHT = "night"
+    LOW_SUN = "low_sun"
+
+
+class FaultKind(enum.StrEnum):
+    CAMERA_BLACKOUT = "camera_blackout"
+    FROZEN_FRAME = "frozen_frame"
+    GARBAGE_FRAME = "garbage_frame"
+    CAN_DROPOUT = "can_dropout"
+    CAN_STUCK = "can_stuck"
+    CAN_DELAY = "can_delay"
+    IMU_BIAS_JUMP = "imu_bias_jump"
+    GNSS_JUMP = "gnss_jump"
+
+
+def _positive(name: str, value: float) -> None:
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be a positive number, got {value}")
+
+
+def _non_negative(name: str, value: float) -> None:
+    if not (math.isfinite(value) and value >= 0):
+        raise ValueError(f"{name} must be >= 0, got {value}")
+
+
+@dataclass(frozen=True, slots=True)
+class NetworkConfig:
+    """Exactly one of ``library`` (a name under scenarios/networks) or ``file`` (a
+    ``.net.xml``, relative to the scenario file)."""
+
+    __pydantic_config__ = _STRICT
+    library: str | None = None
+    file: str | None = None
+
+    def __post_init__(self) -> None:
+        if (self.library is None) == (self.file is None):
+            raise ValueError("give exactly one of 'library' or 'file'")
+
+
+@dataclass(frozen=True, slots=True)
+class SignalConfig:
+    """Fixed-time signal programme for signalised library networks (netconvert's
+    ``--tls.*`` options). Ignored by unsignalised networks and user ``.net.xml`` files."""
+
+    __pydantic_config__ = _STRICT
+    green_s: float = 27.0
+    amber_s: float = 4.0  # ITE practice: 3 to 4.5 s (DRIVERS.md)
+    all_red_s: float = 2.0
+    left_green_s: float = 8.0
+
+    def __post_init__(self) -> None:
+        _positive("green_s", self.green_s)
+        _positive("amber_s", self.amber_s)
+        _non_negative("all_red_s", self.all_red_s)
+        _non_negative("left_green_s", self.left_green_s)
+
+
+@dataclass(frozen=True, slots=True)
+class EgoConfig:
+    """The ego's route: an entry approach and either an exit approach or a manoeuvre.
+
+    For library networks, approaches are names such as ``south``; for a user ``.net.xml``
+    they are edge ids (``entry`` an incoming edge, ``exit`` an outgoing one).
+    """
+
+    __pydantic_config__ = _STRICT
+    entry: str
+    exit: str | None = None
+    manoeuvre: Manoeuvre | None = None
+    initial_speed_mps: float = 9.0
+    depart_pos_m: float = 25.0
+    goal_past_junction_m: float = 30.0
+
+    def __post_init__(self) -> None:
+        if self.exit is None and self.manoeuvre is None:
+            raise ValueError("give 'exit' or 'manoeuvre'")
+        _non_negative("initial_speed_mps", self.initial_speed_mps)
+        _non_negative("depart_pos_m", self.depart_pos_m)
+        _positive("goal_past_junction_m", self.goal_past_junction_m)
+
+
+@dataclass(frozen=True, slots=True)
+class TurnSplit:
+    """Shares of background vehicles from one approach by manoeuvre (normalised)."""
+
+    __pydantic_config__ = _STRICT
+    left: float = 0.2
+    straight: float = 0.6
+    right: float = 0.2
+    u_turn: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("left", "straight", "right", "u_turn"):
+            _non_negative(name, getattr(self, name))
+        if self.left + self.straight + self.right + self.u_turn <= 0:
+            raise ValueError("turn shares must not all be zero")
+
+
+@dataclass(frozen=True, slots=True)
+class FlowConfig:
+    """An explicit background flow between two approaches (Poisson arrivals)."""
+
+    __pydantic_config__ = _STRICT
+    entry: str
+    exit: str
+    vehs_per_hour: float
+
+    def __post_init__(self) -> None:
+        _non_negative("vehs_per_hour", self.vehs_per_hour)
+
+
+VEHICLE_KINDS = ("passenger", "truck", "motorcycle")
+
+
+@dataclass(frozen=True, slots=True)
+class TrafficConfig:
+    """Background traffic, driven by SUMO's own models.
+
+    Attributes:
+        approach_vph: vehicles per hour entering from every approach, split over the
+            exits by ``turn_split``.
+        flows: extra explicit flows.
+        density: multiplies every rate above (a density sweep knob).
+        vehicle_mix: shares by vehicle kind.
+        warmup_s: the ego enters after a warm-up drawn uniformly from this range, so the
+            scene is populated and the signal phase at arrival varies with the seed.
+    """
+
+    __pydantic_config__ = _STRICT
+    approach_vph: float = 300.0
+    turn_split: TurnSplit = field(default_factory=TurnSplit)
+    flows: tuple[FlowConfig, ...] = ()
+    density: float = 1.0
+    vehicle_mix: dict[str, float] = field(
+        default_factory=lambda: {"passenger": 0.9, "truck": 0.05, "motorcycle": 0.05})
+    warmup_s: tuple[float, float] = (40.0, 100.0)
+
+    def __post_init__(self) -> None:
+        _non_negative("approach_vph", self.approach_vph)
+        _non_negative("density", self.density)
+        unknown = sorted(set(self.vehicle_mix) - set(VEHICLE_KINDS))
+        if unknown:
+            raise ValueError(f"vehicle_mix: unknown kind(s) {unknown}; known: {VEHICLE_KINDS}")
+        if any(not (math.isfinite(v) and v >= 0) for v in self.vehicle_mix.values()) or \
+                sum(self.vehicle_mix.values()) <= 0:
+            raise ValueError("vehicle_mix shares must be >= 0 and not all zero")
+        lo, hi = self.warmup_s
+        if not (0 <= lo <= hi):
+            raise ValueError(f"warmup_s must be [low, high] with 0 <= low <= high, got {lo, hi}")
+
+
+@dataclass(frozen=True, slots=True)
+class DriverConfig:
+    """The synthetic human driver: a registered profile and overrides of its parameters
+    (checked against the profile's parameter set when the driver is built)."""
+
+    __pydantic_config__ = _STRICT
+    profile: str = "attentive"
+    params: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class SensorsConfig:
+    """Sensor settings (CAN, IMU, GNSS, cameras); filled by the sensor-suite stage."""
+
+    __pydantic_config__ = _STRICT
+    cameras: bool = True
+
+
+@dataclass(frozen=True, slots=True)
+class WeatherConfig:
+    __pydantic_config__ = _STRICT
+    condition: Weather = Weather.CLEAR
+
+
+@dataclass(frozen=True, slots=True)
+class FaultConfig:
+    """One injected sensor fault, active from ``onset_s`` for ``duration_s``."""
+
+    __pydantic_config__ = _STRICT
+    kind: FaultKind
+    onset_s: float
+    duration_s: float
+
+    def __post_init__(self) -> None:
+        _non_negative("onset_s", self.onset_s)
+        _positive("duration_s", self.duration_s)
+
+
+@dataclass(frozen=True, slots=True)
+class AssistanceConfig:
+    """Co-pilot settings; the mode can be overridden by ``testbed run --mode``."""
+
+    __pydantic_config__ = _STRICT
+    mode: Mode = Mode.DRIVER_ONLY
+
+
+@dataclass(frozen=True, slots=True)
+class Scenario:
+    """One scenario file.
+
+    Attributes:
+        name: short identifier used in results.
+        duration_s: episode length after the ego enters (timeout beyond it).
+        step_s: tick length of the closed loop and of SUMO.
+        seed: default seed (``testbed run --seed`` overrides it).
+        source: the file this scenario was loaded from (not a YAML key).
+    """
+
+    __pydantic_config__ = _STRICT
+    name: str
+    network: NetworkConfig
+    ego: EgoConfig
+    description: str = ""
+    signals: SignalConfig = field(default_factory=SignalConfig)
+    traffic: TrafficConfig = field(default_factory=TrafficConfig)
+    driver: DriverConfig = field(default_factory=DriverConfig)
+    duration_s: float = 90.0
+    step_s: float = 0.1
+    seed: int = 0
+    backend: Backend = Backend.SUMO
+    sensors: SensorsConfig = field(default_factory=SensorsConfig)
+    weather: WeatherConfig = field(default_factory=WeatherConfig)
+    faults: tuple[FaultConfig, ...] = ()
+    assistance: AssistanceConfig = field(default_factory=AssistanceConfig)
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        _positive("duration_s", self.duration_s)
+        if not (0.01 <= self.step_s <= 0.5):
+            raise ValueError(f"step_s must be in [0.01, 0.5], got {self.step_s}")
+        if self.seed < 0:
+            raise ValueError(f"seed must be >= 0, got {self.seed}")
+
+    @property
+    def base_dir(self) -> Path:
+        return Path(self.source).parent if self.source else Path.cwd()
+
+    def network_file(self) -> Path | None:
+        """The user-supplied ``.net.xml`` (resolved), or None for a library network."""
+        if self.network.file is None:
+            return None
+        return (self.base_dir / self.network.file).resolve()
+
+
+_ADAPTER = TypeAdapter(Scenario)
+
+
+def _format_loc(loc: tuple[int | str, ...]) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += f".{part}" if out else str(part)
+    return out
+
+
+def scenario_from_mapping(raw: Any, source: str | Path = "<scenario>") -> Scenario:
+    """Validate an already-parsed mapping into a Scenario (strict)."""
+    if not isinstance(raw, dict):
+        raise InputError(source, "", "a scenario file must be a YAML mapping at the top level")
+    if "source" in raw:
+        raise InputError(source, "source", "unknown key")
+    try:
+        scenario = _ADAPTER.validate_json(json.dumps({**raw, "source": str(source)}), strict=True)
+    except ValidationError as exc:
+        errors = exc.errors()
+        # An unknown key usually explains a "missing" one next to it: report it first.
+        errors.sort(key=lambda e: e["type"] not in ("unexpected_keyword_argument",
+                                                    "extra_forbidden"))
+        err = errors[0]
+        loc = _format_loc(tuple(err["loc"]))
+        msg = err["msg"]
+        if err["type"] == "unexpected_keyword_argument" or err["type"] == "extra_forbidden":
+            msg = "unknown key"
+        elif err["type"] == "missing" or err["type"] == "missing_argument":
+            msg = "required key is missing"
+        elif msg.startswith("Value error, "):
+            msg = msg.removeprefix("Value error, ")
+        elif "input" in err and err["type"] not in ("missing",):
+            msg = f"{msg} (got {err['input']!r})"
+        raise InputError(source, loc, msg) from None
+    except (TypeError, ValueError) as exc:  # json.dumps of odd YAML values (dates, sets)
+        raise InputError(source, "", f"unsupported YAML value: {exc}") from None
+    return scenario
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario YAML file."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "", "scenario file not found")
+    try:
+        with path.open(encoding="utf-8") as fh:
+            raw = yaml.safe_load(fh)
+    except yaml.YAMLError as exc:
+        raise InputError(path, "", f"not valid YAML: {exc}") from None
+    except UnicodeDecodeError:
+        raise InputError(path, "", "not a UTF-8 text file") from None
+    return scenario_from_mapping(raw, path)
