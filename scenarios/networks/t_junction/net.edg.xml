@@ -1,0 +1,9 @@
+<!-- Priority 3 = major through road (west-east), 1 = minor stem (south), which yields. -->
+<edges>
+    <edge id="W2C" from="W" to="C" priority="3" numLanes="1" speed="13.89"/>
+    <edge id="C2W" from="C" to="W" priority="3" numLanes="1" speed="13.89"/>
+    <edge id="E2C" from="E" to="C" priority="3" numLanes="1" speed="13.89"/>
+    <edge id="C2E" from="C" to="E" priority="3" numLanes="1" speed="13.89"/>
+    <edge id="S2C" from="S" to="C" priority="1" numLanes="1" speed="13.89"/>
+    <edge id="C2S" from="C" to="S" priority="1" numLanes="1" speed="13.89"/>
+</edges>

@@ -1,0 +1,342 @@
+"""The synthetic human driver: sees the scene, reacts late, looks away, steers and pedals.
+
+Perception: every tick the driver extracts cues from what is visible (the car ahead on
+its path, anything crossing its path, traffic approaching each conflict point with its
+indicators, its own signal). Decisions use the cues seen ``reaction_time_s`` ago,
+extrapolated at the speeds seen then. During an eyes-off-road glance nothing new is
+seen and the controls are held; a hazard that appears during a glance is noticed only
+when the glance ends, and acted on a reaction time later.
+
+Control: pure pursuit on the route's centreline (steering is compensatory, so it uses
+the car's own motion without the perception delay), IDM car following with virtual
+stop lines for signals, stop signs and give-way decisions, and HCM critical gaps for
+accepting a gap in conflicting traffic.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from testbed.datatypes import DriverInput, Manoeuvre, WorldState
+from testbed.drivers.profiles import DriverParams
+from testbed.sim.dynamics import DEFAULT_VEHICLE, VehicleParams, pedals_for
+from testbed.sim.route import EgoRoute, JunctionCrossing, blinker_directions
+
+_LOOK_AHEAD_M = 80.0
+_BLOCKER_RANGE_M = 30.0
+
+
+@dataclass(slots=True)
+class Cues:
+    """What the driver saw at one instant, in path coordinates (arc length s)."""
+
+    time_s: float
+    eyes_on_road: bool
+    leader_s: float = math.inf  # rear of the nearest road user ahead on the path
+    leader_v: float = 0.0
+    # per crossing index: list of (conflict index, distance to conflict, speed, ego yields)
+    foes: dict[int, list[tuple[int, float, float, bool]]] = field(default_factory=dict)
+    signals: dict[int, str] = field(default_factory=dict)
+
+
+class HumanDriver:
+    """A synthetic human driver for one episode.
+
+    Args:
+        params: the profile's parameters.
+        route: the ego's route (what the driver knows of the road).
+        rng: the driver's own random generator (glances, noise).
+        step_s: tick length.
+    """
+
+    def __init__(self, params: DriverParams, route: EgoRoute, rng: np.random.Generator,
+                 step_s: float, vehicle: VehicleParams = DEFAULT_VEHICLE) -> None:
+        self.p = params
+        self.route = route
+        self.rng = rng
+        self.dt = step_s
+        self.vehicle = vehicle
+        horizon = params.reaction_time_s + params.glance_max_s + 2.0
+        self._history: deque[Cues] = deque(maxlen=int(horizon / step_s) + 2)
+        self._seg = 0
+        self._glance_left_s = 0.0
+        self._since_glance_s = 10.0
+        self._held = DriverInput(0.0, 0.0, 0.0)
+        self._drift = 0.0
+        self._stopped_at: set[int] = set()
+        self._amber: dict[int, bool] = {}
+        self.s_m = 0.0
+        self.lateral_m = 0.0
+        self.eyes_on_road = True
+
+    # -- perception ------------------------------------------------------------------
+    def _perceive(self, world: WorldState, s_front: float) -> Cues:
+        route = self.route
+        cues = Cues(world.time_s, self.eyes_on_road)
+        others = world.others
+        if len(others) == 0:
+            for i, c in enumerate(route.crossings):
+                if c.signalised and s_front < c.s_exit:
+                    cues.signals[i] = world.signal(c.tls_id)[c.tls_link]
+            return cues
+        lane_start = route.lane_start_s
+        lane_scale = route.lane_scale
+        upcoming = [(i, c) for i, c in enumerate(route.crossings) if s_front < c.s_exit][:3]
+        for i, c in upcoming:
+            if c.signalised:
+                cues.signals[i] = world.signal(c.tls_id)[c.tls_link]
+        on_path: set[int] = set()
+        for j, lane in enumerate(others.lane_ids):
+            s0 = lane_start.get(lane)
+            if s0 is not None:
+                rear = s0 + others.lane_pos_m[j] * lane_scale[lane] - others.length_m[j]
+                if rear > s_front - 0.5 and rear < cues.leader_s:
+                    cues.leader_s = rear
+                    cues.leader_v = float(others.speed_mps[j])
+                on_path.add(j)
+            for i, c in upcoming:
+                entries = c.foe_lanes.get(lane)
+                if not entries:
+                    continue
+                dirs = blinker_directions(int(others.signals[j]))
+                for fe in entries:
+                    if fe.directions and not (fe.directions & dirs):
+                        continue
+                    internal = lane.startswith(":")
+                    if fe.tls_link >= 0 and not internal:
+                        foe_light = world.signal(c.tls_id)[fe.tls_link]
+                        if foe_light in "rRu":
+                            continue  # it has red: trust that it stops
+                    d = fe.dist_m - float(others.lane_pos_m[j])
+                    cues.foes.setdefault(i, []).append(
+                        (fe.conflict, d, float(others.speed_mps[j]), fe.ego_yields))
+        self._blockers(world, s_front, on_path, cues)
+        return cues
+
+    def _blockers(self, world: WorldState, s_front: float, on_path: set[int], cues: Cues
+                  ) -> None:
+        """Anything physically in the path ahead (crossing traffic in the junction)."""
+        others, ego = world.others, world.ego
+        dx = others.xy_m[:, 0] - ego.x_m
+        dy = others.xy_m[:, 1] - ego.y_m
+        ahead = dx * math.cos(ego.heading_rad) + dy * math.sin(ego.heading_rad)
+        near = np.nonzero((ahead > 0) & (dx * dx + dy * dy < _BLOCKER_RANGE_M ** 2))[0]
+        near = np.array([j for j in near if j not in on_path], dtype=np.int64)
+        if len(near) == 0:
+            return
+        path = self.route.path
+        hi = int(np.searchsorted(path.s, s_front + _BLOCKER_RANGE_M)) + 1
+        s, lat = path.project_many(others.xy_m[near], self._seg, hi)
+        half = 0.5 * (others.width_m[near] + ego.width_m) + 0.3
+        for k, j in enumerate(near):
+            rear = s[k] - 0.5 * others.length_m[j]
+            if abs(lat[k]) < half[k] and s_front - 0.5 < rear < cues.leader_s:
+                h_rel = others.heading_rad[j] - path.heading_at(float(s[k]))
+                cues.leader_s = float(rear)
+                cues.leader_v = max(0.0, float(others.speed_mps[j] * math.cos(h_rel)))
+
+    def _delayed(self, now: float) -> tuple[Cues | None, float]:
+        chosen = None
+        for c in reversed(self._history):
+            if c.eyes_on_road:
+                chosen = c
+                if now - c.time_s >= self.p.reaction_time_s - 1e-9:
+                    break
+        if chosen is None:
+            return None, 0.0
+        return chosen, now - chosen.time_s
+
+    # -- attention -------------------------------------------------------------------
+    def _update_glance(self, s_front: float) -> None:
+        p = self.p
+        if self._glance_left_s > 0:
+            self._glance_left_s -= self.dt
+            if self._glance_left_s <= 0:
+                self.eyes_on_road = True
+                self._since_glance_s = 0.0
+            return
+        self._since_glance_s += self.dt
+        in_junction = any(c.s_stop - 5.0 < s_front < c.s_exit for c in self.route.crossings)
+        if (not in_junction and self._since_glance_s > 1.0 and p.glance_rate_per_s > 0
+                and self.rng.random() < p.glance_rate_per_s * self.dt):
+            dur = float(np.exp(np.log(p.glance_median_s) + p.glance_sigma * self.rng.normal()))
+            self._glance_left_s = min(max(dur, self.dt), p.glance_max_s)
+            self.eyes_on_road = False
+
+    # -- decisions -------------------------------------------------------------------
+    def _critical_gap(self, c: JunctionCrossing) -> float:
+        p = self.p
+        if c.roundabout:
+            gap = p.critical_gap_roundabout_s
+        elif c.on_major_road or c.signalised:
+            gap = p.critical_gap_left_major_s
+        elif self.route.manoeuvre in (Manoeuvre.LEFT, Manoeuvre.U_TURN):
+            gap = p.critical_gap_left_minor_s
+        elif self.route.manoeuvre == Manoeuvre.RIGHT:
+            gap = p.critical_gap_right_minor_s
+        else:
+            gap = p.critical_gap_straight_minor_s
+        return gap * p.gap_factor
+
+    def _time_to_cover(self, dist: float, v0: float) -> float:
+        a = self.p.max_accel_mps2
+        v_cap = max(v0, 8.0)
+        t1 = (v_cap - v0) / a
+        d1 = v0 * t1 + 0.5 * a * t1 * t1
+        if dist <= d1:
+            return (-v0 + math.sqrt(v0 * v0 + 2 * a * max(dist, 0.0))) / a
+        return t1 + (dist - d1) / v_cap
+
+    def _gap_ok(self, i: int, c: JunctionCrossing, cues: Cues, age: float, s_front: float,
+                v: float) -> bool:
+        t_c = self._critical_gap(c)
+        length = self.vehicle.length_m
+        for k, d, v_foe, yields in cues.foes.get(i, []):
+            if not yields and c.link_state not in "gm":
+                continue
+            if not yields:
+                continue
+            d_now = d - v_foe * age
+            if d_now < -12.0:
+                continue  # already through the conflict point
+            if d_now <= 0.5:
+                return False
+            t_foe = d_now / v_foe if v_foe > 0.5 else math.inf
+            if t_foe == math.inf:
+                continue
+            s_conf = c.conflict_s[k]
+            t_clear = self._time_to_cover(s_conf - s_front + length + 1.0, v)
+            t_clear0 = self._time_to_cover(s_conf - c.s_stop + length + 1.0, 0.0)
+            margin = max(0.5, t_c - t_clear0)
+            if t_foe < t_clear + margin:
+                return False
+        return True
+
+    def _idm(self, v: float, v_des: float, gap: float, v_lead: float) -> float:
+        p = self.p
+        if v_des <= 0.05:
+            free = -p.comfort_decel_mps2 if v > 0.05 else 0.0
+        elif v <= v_des:
+            free = p.max_accel_mps2 * (1.0 - (v / v_des) ** 4)
+        else:
+            free = -min(p.comfort_decel_mps2, v - v_des)
+        if gap == math.inf:
+            return free
+        s_star = p.min_gap_m + max(0.0, v * p.time_headway_s + v * (v - v_lead) / (
+            2.0 * math.sqrt(p.max_accel_mps2 * p.comfort_decel_mps2)))
+        return free - p.max_accel_mps2 * (s_star / max(gap, 0.1)) ** 2
+
+    def _desired_speed(self, s_front: float, slow_at: float, slow_to: float) -> float:
+        r = self.route
+        lo = int(np.searchsorted(r.curv_s, s_front))
+        hi = int(np.searchsorted(r.curv_s, s_front + _LOOK_AHEAD_M))
+        if lo >= len(r.curv_s):
+            return float(r.speed_limit[-1] * self.p.speed_factor)
+        ks = r.curv_s[lo:hi + 1]
+        v_pt = np.minimum(r.speed_limit[lo:hi + 1] * self.p.speed_factor,
+                          np.sqrt(self.p.lat_accel_mps2 / np.maximum(r.curvature[lo:hi + 1],
+                                                                     1e-4)))
+        b = self.p.comfort_decel_mps2
+        allowed = np.sqrt(v_pt ** 2 + 2.0 * b * np.maximum(ks - s_front, 0.0))
+        v_des = float(allowed.min())
+        if s_front < slow_at:
+            v_des = min(v_des, math.sqrt(slow_to ** 2 + 2.0 * b * (slow_at - s_front)))
+        return v_des
+
+    def _accel(self, cues: Cues | None, age: float, s_front: float, v: float) -> float:
+        p = self.p
+        slow_at, slow_to = math.inf, 0.0
+        stop_gap = math.inf
+        for i, c in enumerate(self.route.crossings):
+            if s_front >= c.s_stop + 0.5:
+                continue  # committed: past the stop line
+            must_stop = False
+            gap_line = c.s_stop - s_front
+            if cues is not None and i in cues.signals:
+                ch = cues.signals[i]
+                if ch in "rRu":
+                    must_stop = True
+                elif ch in "yY":
+                    if i not in self._amber:
+                        self._amber[i] = v * v / (2 * max(gap_line, 0.1)) <= \
+                            p.amber_stop_decel_mps2
+                    must_stop = self._amber[i]
+                else:
+                    self._amber.pop(i, None)
+            if c.stop_sign and i not in self._stopped_at:
+                if v < 0.3 and gap_line < p.min_gap_m + 3.0:
+                    self._stopped_at.add(i)
+                else:
+                    must_stop = True
+            yields_here = c.stop_sign or c.link_state in "mg" or any(
+                y for _, _, _, y in (cues.foes.get(i, []) if cues else []))
+            if not must_stop and cues is not None and not self._gap_ok(i, c, cues, age,
+                                                                        s_front, v):
+                must_stop = True
+            if yields_here and slow_at == math.inf:
+                slow_at, slow_to = c.s_stop, p.yield_approach_speed_mps
+            if must_stop:
+                needed = v * v / (2.0 * max(gap_line, 0.1))
+                if needed <= p.max_decel_mps2:
+                    stop_gap = gap_line + p.min_gap_m - 1.0
+            break  # only the next junction matters until it is passed
+        v_des = self._desired_speed(s_front, slow_at, slow_to)
+        a = self._idm(v, v_des, stop_gap, 0.0)
+        if cues is not None and cues.leader_s < math.inf:
+            lead_s = cues.leader_s + cues.leader_v * age
+            a = min(a, self._idm(v, v_des, lead_s - s_front, cues.leader_v))
+        if s_front >= self.route.goal_s:
+            a = min(a, 0.0)
+        return max(-p.max_decel_mps2, min(a, p.max_accel_mps2))
+
+    def _steer(self, world: WorldState, s_centre: float) -> float:
+        ego = world.ego
+        vp = self.vehicle
+        ld = max(self.p.min_lookahead_m, self.p.lookahead_s * ego.speed_mps)
+        d_rear = vp.rear_axle_to_centre_m
+        xr = ego.x_m - d_rear * math.cos(ego.heading_rad)
+        yr = ego.y_m - d_rear * math.sin(ego.heading_rad)
+        tx, ty = self.route.path.point_at(s_centre - d_rear + ld)
+        alpha = math.atan2(ty - yr, tx - xr) - ego.heading_rad
+        alpha = math.atan2(math.sin(alpha), math.cos(alpha))
+        dist = max(math.hypot(tx - xr, ty - yr), 1e-3)
+        delta = math.atan2(2.0 * vp.wheelbase_m * math.sin(alpha), dist)
+        if self.p.drift_rad > 0:
+            tau = 10.0
+            self._drift += (-self._drift / tau * self.dt
+                            + self.p.drift_rad * math.sqrt(2 * self.dt / tau) * self.rng.normal())
+            delta += self._drift
+        if self.p.steering_noise_rad > 0:
+            delta += self.p.steering_noise_rad * self.rng.normal()
+        delta = max(-vp.max_road_wheel_angle_rad, min(delta, vp.max_road_wheel_angle_rad))
+        return delta * vp.steering_ratio
+
+    # -- the verb ----------------------------------------------------------------------
+    def act(self, world: WorldState) -> DriverInput:
+        """The driver's steering-wheel and pedal inputs for this tick."""
+        ego = world.ego
+        path = self.route.path
+        s, lat, self._seg = path.project(ego.x_m, ego.y_m, self._seg - 2, self._seg + 40)
+        self.s_m, self.lateral_m = s, lat
+        s_front = s + 0.5 * ego.length_m
+        self._update_glance(s_front)
+        self._history.append(self._perceive(world, s_front) if self.eyes_on_road
+                             else Cues(world.time_s, False))
+        if not self.eyes_on_road:
+            held = self._held
+            if self.p.drift_rad > 0:
+                held = DriverInput(held.steering_wheel_angle_rad + self.vehicle.steering_ratio
+                                   * self.p.drift_rad * 0.1 * self.rng.normal(),
+                                   held.gas, held.brake)
+            self._held = held
+            return held
+        cues, age = self._delayed(world.time_s)
+        accel = self._accel(cues, age, s_front, ego.speed_mps)
+        gas, brake = pedals_for(accel, ego.speed_mps, self.vehicle)
+        out = DriverInput(self._steer(world, s), gas, brake)
+        self._held = out
+        return out

@@ -1,0 +1,129 @@
+"""Driver profiles: the parameters of the synthetic human, each resting on a published
+human-factors figure (see ../shared/design/DRIVERS.md for the table of sources).
+
+Departures from the cited figures are stated next to the value.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+from testbed.registry import Registry
+
+
+@dataclass(frozen=True, slots=True)
+class DriverParams:
+    """Parameters of :class:`testbed.drivers.human.HumanDriver`.
+
+    Perception:
+        reaction_time_s: perception-reaction time: what the driver acts on is what they
+            saw this long ago. Expected event ~0.75 s, unexpected ~1.25 s, surprise ~1.5 s
+            (Green 2000).
+        glance_rate_per_s: onset rate of eyes-off-road glances while not in a junction.
+        glance_median_s, glance_sigma: log-normal glance duration. NHTSA (2013) deems
+            single glances <= 2 s acceptable; glances before crashes were frequently
+            > 1.7 s (Liang, Lee, Horrey 2014, 100-Car study).
+        glance_max_s: cap on one glance.
+    Longitudinal (IDM, Treiber and Kesting):
+        speed_factor: desired speed as a share of the speed limit.
+        time_headway_s: desired time gap ~1.0-1.5 s.
+        min_gap_m: standstill gap ~2 m.
+        max_accel_mps2: ~1.0-1.5 m/s^2.
+        comfort_decel_mps2: ~1.5-2.0 m/s^2.
+        stop_decel_mps2: deceleration chosen when braking for a hazard, ~3.4 m/s^2 (AASHTO).
+        max_decel_mps2: emergency braking on dry asphalt, ~7-8 m/s^2.
+        lat_accel_mps2: lateral acceleration accepted in turns.
+    Junctions:
+        critical_gap_*_s: Highway Capacity Manual base critical gaps (TWSC, ch. 20):
+            left from major 4.1, left from minor 7.1, through from minor 6.5, right from
+            minor 6.2; roundabout entry ~4.5 (HCM roundabout critical headway 4.1-5.2).
+        gap_factor: multiplies every critical gap (aggressive drivers accept smaller gaps).
+        amber_stop_decel_mps2: stop at amber if stopping needs no more than this;
+            otherwise go. Lower values run later ambers.
+        yield_approach_speed_mps: speed at which drivers reach a give-way line to look.
+    Steering:
+        lookahead_s, min_lookahead_m: pure-pursuit preview.
+        steering_noise_rad: std of hand-wheel noise (road-wheel equivalent), white.
+        drift_rad: std of a slow (10 s) Ornstein-Uhlenbeck lane drift in road-wheel angle.
+    """
+
+    reaction_time_s: float = 1.0
+    glance_rate_per_s: float = 0.03
+    glance_median_s: float = 0.8
+    glance_sigma: float = 0.3
+    glance_max_s: float = 1.5
+    speed_factor: float = 1.0
+    time_headway_s: float = 1.5
+    min_gap_m: float = 2.0
+    max_accel_mps2: float = 1.5
+    comfort_decel_mps2: float = 2.0
+    stop_decel_mps2: float = 3.4
+    max_decel_mps2: float = 7.5
+    lat_accel_mps2: float = 2.5
+    critical_gap_left_major_s: float = 4.1
+    critical_gap_left_minor_s: float = 7.1
+    critical_gap_straight_minor_s: float = 6.5
+    critical_gap_right_minor_s: float = 6.2
+    critical_gap_roundabout_s: float = 4.5
+    gap_factor: float = 1.0
+    amber_stop_decel_mps2: float = 3.4
+    yield_approach_speed_mps: float = 5.0
+    lookahead_s: float = 0.9
+    min_lookahead_m: float = 4.0
+    steering_noise_rad: float = 0.0
+    drift_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if not math.isfinite(v) or v < 0:
+                raise ValueError(f"{f.name} must be a finite number >= 0, got {v}")
+        for name in ("speed_factor", "max_accel_mps2", "comfort_decel_mps2",
+                     "stop_decel_mps2", "max_decel_mps2", "lat_accel_mps2", "gap_factor",
+                     "lookahead_s", "min_lookahead_m"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be > 0")
+        if self.speed_factor > 2.0:
+            raise ValueError("speed_factor must be <= 2")
+
+    def with_overrides(self, overrides: dict[str, float], where: str = "driver.params"
+                       ) -> DriverParams:
+        known = {f.name for f in dataclasses.fields(self)}
+        for key in overrides:
+            if key not in known:
+                raise KeyError(f"{where}.{key}: unknown driver parameter "
+                               f"(known: {', '.join(sorted(known))})")
+        return dataclasses.replace(self, **overrides)
+
+
+#: Reaction ~1.0 s between expected and unexpected events (Green 2000); occasional short
+#: mirror glances; HCM critical gaps; IDM comfortable values.
+ATTENTIVE = DriverParams()
+
+#: Eyes-off-road glances with a heavy tail beyond 2 s (Liang et al. 2014): median 1.6 s,
+#: sigma 0.45 gives ~30% of glances over 2 s; reaction at the surprise end (1.5 s, Green
+#: 2000); harder, later braking when the hazard is finally seen.
+DISTRACTED = dataclasses.replace(
+    ATTENTIVE, reaction_time_s=1.5, glance_rate_per_s=0.15, glance_median_s=1.6,
+    glance_sigma=0.45, glance_max_s=4.0, stop_decel_mps2=4.5, amber_stop_decel_mps2=3.0)
+
+#: Accepts gaps well below the critical gap, runs late ambers, short time gap, harder
+#: braking, a little over the limit.
+AGGRESSIVE = dataclasses.replace(
+    ATTENTIVE, reaction_time_s=0.8, speed_factor=1.15, time_headway_s=0.9, min_gap_m=1.5,
+    max_accel_mps2=2.5, comfort_decel_mps2=3.0, stop_decel_mps2=5.0, gap_factor=0.65,
+    amber_stop_decel_mps2=2.0, lat_accel_mps2=3.5, yield_approach_speed_mps=7.0)
+
+#: Slower reaction (impaired drivers ~+0.2-0.5 s), steering noise and lane drift.
+IMPAIRED = dataclasses.replace(
+    ATTENTIVE, reaction_time_s=1.4, steering_noise_rad=0.004, drift_rad=0.01,
+    glance_rate_per_s=0.05, glance_median_s=1.0, speed_factor=0.95, time_headway_s=1.8)
+
+#: Driver profiles by name. Users add their own with ``PROFILES.register(name, params)``.
+PROFILES: Registry[DriverParams] = Registry("driver profile")
+PROFILES.register("attentive", ATTENTIVE)
+PROFILES.register("distracted", DISTRACTED)
+PROFILES.register("aggressive", AGGRESSIVE)
+PROFILES.register("impaired", IMPAIRED)

@@ -1,0 +1,182 @@
+"""The closed loop: one ``step`` per tick wiring world, driver and the co-pilot stages.
+
+A tick (0.1 s by default):
+    world state -> sensors -> predictor -> risk -> gate -> MPC -> world.step(control)
+In ``driver-only`` mode the co-pilot stages are empty and the driver's pedals and wheel
+go straight through the powertrain. Later stages plug in through :class:`CoPilot`.
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+import platform
+from dataclasses import dataclass, field
+
+import numpy as np
+
+import testbed
+from testbed.datatypes import (
+    AppliedControl,
+    DriverInput,
+    Outcome,
+    TickRecord,
+    WorldState,
+)
+from testbed.drivers import MODELS
+from testbed.loop.setup import EpisodeSetup
+from testbed.sim.dynamics import DEFAULT_VEHICLE, powertrain
+from testbed.sim.geometry import TTC_HORIZON_S, boxes_overlap, time_to_collision
+
+#: A driver is "in a hazardous episode" below this time-to-collision (and on collision).
+HAZARD_TTC_S = 1.0
+_TTC_RANGE_M = 60.0
+_TRACE_EVERY_S = 0.5
+
+
+class CoPilot(abc.ABC):
+    """Sensors, predictor, risk monitor, gate and MPC, behind one verb."""
+
+    @abc.abstractmethod
+    def correct(self, world: WorldState, driver: DriverInput, control: AppliedControl
+                ) -> AppliedControl:
+        """The control actually applied this tick, given what the driver asked for."""
+
+
+class PassThrough(CoPilot):
+    """``driver-only`` mode: the driver's control goes through unchanged."""
+
+    def correct(self, world: WorldState, driver: DriverInput, control: AppliedControl
+                ) -> AppliedControl:
+        return control
+
+
+@dataclass
+class EpisodeResult:
+    """What one episode produced."""
+
+    summary: dict[str, object]
+    ticks: list[TickRecord]
+    others_trace: dict[str, list[tuple[float, float]]] = field(default_factory=dict)
+    final_world: WorldState | None = None
+
+
+def _rngs(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
+    world_ss, driver_ss = np.random.SeedSequence(seed).spawn(2)
+    return np.random.default_rng(world_ss), np.random.default_rng(driver_ss)
+
+
+def _ttc(world: WorldState) -> float:
+    e, o = world.ego, world.others
+    if len(o) == 0:
+        return math.inf
+    near = np.hypot(o.xy_m[:, 0] - e.x_m, o.xy_m[:, 1] - e.y_m) < _TTC_RANGE_M
+    if not near.any():
+        return math.inf
+    return time_to_collision(e.x_m, e.y_m, e.heading_rad, e.speed_mps, e.length_m, e.width_m,
+                             o.xy_m[near], o.heading_rad[near], o.speed_mps[near],
+                             o.length_m[near], o.width_m[near])
+
+
+def _collision(world: WorldState) -> str | None:
+    e, o = world.ego, world.others
+    if len(o) == 0:
+        return None
+    hit = boxes_overlap(e.x_m, e.y_m, e.heading_rad, e.length_m, e.width_m, o.xy_m,
+                        o.heading_rad, o.length_m, o.width_m)
+    idx = np.nonzero(hit)[0]
+    return o.ids[int(idx[0])] if len(idx) else None
+
+
+def _versions() -> dict[str, str]:
+    from importlib.metadata import version
+
+    out = {"testbed": testbed.__version__, "python": platform.python_version(),
+           "numpy": np.__version__}
+    for pkg in ("eclipse-sumo", "libsumo", "sumolib"):
+        out[pkg] = version(pkg)
+    return out
+
+
+def run_episode(setup: EpisodeSetup, copilot: CoPilot | None = None) -> EpisodeResult:
+    """Run one episode to its outcome (goal, collision, off-road or timeout)."""
+    from testbed.sim.base import BACKENDS
+    import testbed.sim.sumo  # noqa: F401  (registers the backend)
+
+    scenario = setup.scenario
+    copilot = copilot or PassThrough()
+    world_rng, driver_rng = _rngs(setup.seed)
+    world_cls = BACKENDS.get(str(scenario.backend))
+    world = world_cls(scenario, setup.network, setup.route, setup.net,  # type: ignore[call-arg]
+                      setup.seed, world_rng)
+    driver = MODELS.get("human")(setup.driver, setup.route, driver_rng, scenario.step_s)
+    vp = DEFAULT_VEHICLE
+    ticks: list[TickRecord] = []
+    others_trace: dict[str, list[tuple[float, float]]] = {}
+    outcome = Outcome.TIMEOUT
+    collision_with: str | None = None
+    min_ttc = math.inf
+    distance = 0.0
+    eyes_off_ticks = 0
+    n_ticks = int(round(scenario.duration_s / scenario.step_s))
+    every = max(1, int(round(_TRACE_EVERY_S / scenario.step_s)))
+    path = setup.route.path
+    seg = 0
+    with world:
+        state = world.reset()
+        for k in range(n_ticks):
+            inp = driver.act(state)
+            eyes_off_ticks += not driver.eyes_on_road
+            raw = powertrain(inp, state.ego.speed_mps, vp)
+            control = copilot.correct(state, inp, raw)
+            prev = state.ego
+            state = world.step(control)
+            distance += math.hypot(state.ego.x_m - prev.x_m, state.ego.y_m - prev.y_m)
+            ttc = _ttc(state)
+            min_ttc = min(min_ttc, ttc)
+            ticks.append(TickRecord(state.time_s, state.ego, inp, control, ttc,
+                                    len(state.others),
+                                    {"s_m": driver.s_m, "lateral_m": driver.lateral_m,
+                                     "eyes_on_road": float(driver.eyes_on_road)}))
+            if k % every == 0:
+                for j, vid in enumerate(state.others.ids):
+                    others_trace.setdefault(vid, []).append(
+                        (float(state.others.xy_m[j, 0]), float(state.others.xy_m[j, 1])))
+            collision_with = _collision(state)
+            if collision_with is not None:
+                outcome = Outcome.COLLISION
+                break
+            if not setup.route.on_road(state.ego.x_m, state.ego.y_m):
+                outcome = Outcome.OFFROAD
+                break
+            s, _, seg = path.project(state.ego.x_m, state.ego.y_m, seg - 2, seg + 40)
+            if s + 0.5 * state.ego.length_m >= setup.route.goal_s:
+                outcome = Outcome.GOAL
+                break
+        warmup = world.warmup_s if hasattr(world, "warmup_s") else 0.0
+    duration = ticks[-1].time_s if ticks else 0.0
+    collision = outcome == Outcome.COLLISION
+    summary: dict[str, object] = {
+        "scenario": scenario.name,
+        "seed": setup.seed,
+        "backend": str(scenario.backend),
+        "mode": str(setup.mode),
+        "driver_profile": scenario.driver.profile,
+        "intersection": setup.network.name,
+        "manoeuvre": str(setup.route.manoeuvre),
+        "outcome": str(outcome),
+        "collision": collision,
+        "collision_with": collision_with,
+        # null: no conflict within the TTC horizon at any tick
+        "min_ttc_s": None if math.isinf(min_ttc) else round(min_ttc, 3),
+        "ttc_horizon_s": TTC_HORIZON_S,
+        "hazardous": collision or min_ttc < HAZARD_TTC_S,
+        "duration_s": round(duration, 3),
+        "distance_m": round(distance, 3),
+        "ticks": len(ticks),
+        "step_s": scenario.step_s,
+        "warmup_s": round(float(warmup), 3),
+        "eyes_off_road_s": round(eyes_off_ticks * scenario.step_s, 3),
+        "versions": _versions(),
+    }
+    return EpisodeResult(summary, ticks, others_trace, state)

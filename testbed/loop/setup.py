@@ -1,0 +1,119 @@
+"""Everything checked and built before an episode runs.
+
+All user input is validated here (scenario, network, routes, driver parameters), so a
+bad input fails with one clear :class:`InputError` before any simulator starts or any
+output is written.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import sumolib
+
+from testbed.drivers import PROFILES, DriverParams
+from testbed.errors import InputError
+from testbed.scenario import Backend, Mode, Scenario, load_scenario
+from testbed.sim.network import BuiltNetwork, build_library_network, user_network
+from testbed.sim.route import EgoRoute, build_route, edge_manoeuvre, load_net
+
+
+@dataclass(frozen=True)
+class EpisodeSetup:
+    """A validated episode: scenario, seed, mode, network, route and driver parameters."""
+
+    scenario: Scenario
+    seed: int
+    mode: Mode
+    network: BuiltNetwork
+    net: sumolib.net.Net
+    route: EgoRoute
+    driver: DriverParams
+
+
+def _ego_edges(scenario: Scenario, network: BuiltNetwork, net: sumolib.net.Net
+               ) -> tuple[str, str]:
+    src = scenario.source or "<scenario>"
+    ego = scenario.ego
+    if network.approaches:
+        if ego.entry not in network.approaches:
+            raise InputError(src, "ego.entry", f"unknown approach {ego.entry!r} (known: "
+                                               f"{', '.join(sorted(network.approaches))})")
+        entry = network.approaches[ego.entry].incoming_edge
+        if ego.exit is not None:
+            if ego.exit not in network.approaches:
+                raise InputError(src, "ego.exit", f"unknown approach {ego.exit!r} (known: "
+                                                  f"{', '.join(sorted(network.approaches))})")
+            exit_edge = network.approaches[ego.exit].outgoing_edge
+        else:
+            matches = [a.outgoing_edge for _, a in sorted(network.approaches.items())
+                       if net.getShortestPath(net.getEdge(entry),
+                                              net.getEdge(a.outgoing_edge))[0] is not None
+                       and edge_manoeuvre(net, entry, a.outgoing_edge) == ego.manoeuvre]
+            if not matches:
+                raise InputError(src, "ego.manoeuvre", f"no {ego.manoeuvre} from approach "
+                                                       f"{ego.entry!r} in {network.name}")
+            exit_edge = matches[0]
+    else:
+        entry = ego.entry
+        if ego.exit is None:
+            raise InputError(src, "ego.exit", "a user network needs an explicit exit edge")
+        exit_edge = ego.exit
+    for eid, name in ((entry, "ego.entry"), (exit_edge, "ego.exit")):
+        if not net.hasEdge(eid):
+            raise InputError(src, name, f"edge {eid!r} is not in the network")
+    if ego.manoeuvre is not None:
+        got = edge_manoeuvre(net, entry, exit_edge)
+        if got != ego.manoeuvre:
+            raise InputError(src, "ego.manoeuvre", f"entry {ego.entry!r} to exit {ego.exit!r}"
+                                                   f" is a {got}, not a {ego.manoeuvre}")
+    return entry, exit_edge
+
+
+def prepare(scenario: Scenario | str | Path, *, seed: int | None = None,
+            mode: Mode | None = None, backend: Backend | None = None,
+            cache_dir: Path | None = None) -> EpisodeSetup:
+    """Validate and build everything an episode needs. Raises InputError on bad input."""
+    if not isinstance(scenario, Scenario):
+        scenario = load_scenario(scenario)
+    if backend is not None:
+        scenario = replace(scenario, backend=backend)
+    src = scenario.source or "<scenario>"
+    if scenario.backend != Backend.SUMO:
+        raise InputError(src, "backend", f"backend {scenario.backend!r} is not available yet; "
+                                         "use 'sumo'")
+    mode = mode or scenario.assistance.mode
+    if mode != Mode.DRIVER_ONLY:
+        raise InputError(src, "mode", f"mode {mode!r} is not available yet; use 'driver-only'")
+    if seed is not None and seed < 0:
+        raise InputError("--seed", "", f"must be >= 0, got {seed}")
+    try:
+        params = PROFILES.get(scenario.driver.profile)
+    except KeyError as exc:
+        raise InputError(src, "driver.profile", str(exc.args[0])) from None
+    try:
+        params = params.with_overrides(scenario.driver.params)
+    except KeyError as exc:
+        raise InputError(src, "", str(exc.args[0])) from None
+    except ValueError as exc:
+        raise InputError(src, "driver.params", str(exc)) from None
+    if scenario.network.library is not None:
+        network = build_library_network(scenario.network.library, scenario.signals,
+                                        cache_dir=cache_dir)
+    else:
+        path = scenario.network_file()
+        assert path is not None
+        network = user_network(path)
+    net = load_net(network.net_file)
+    entry, exit_edge = _ego_edges(scenario, network, net)
+    route = build_route(net, entry, exit_edge, source=src,
+                        goal_past_junction_m=scenario.ego.goal_past_junction_m)
+    if not route.crossings:
+        raise InputError(src, "ego", "the route crosses no junction")
+    if scenario.ego.depart_pos_m >= route.crossings[0].s_stop - 5.0:
+        raise InputError(src, "ego.depart_pos_m",
+                         f"must be at least 5 m before the stop line at "
+                         f"{route.crossings[0].s_stop:.1f} m")
+    return EpisodeSetup(scenario, scenario.seed if seed is None else seed, mode, network,
+                        net, route, params)

@@ -1,0 +1,48 @@
+"""The protocol every world backend (SUMO, highway-env) implements."""
+
+from __future__ import annotations
+
+import abc
+from types import TracebackType
+
+from testbed.datatypes import AppliedControl, EgoState, WorldState
+from testbed.registry import Registry
+from testbed.sim.route import EgoRoute
+
+
+class World(abc.ABC):
+    """A simulated world with one ego car that the closed loop controls.
+
+    The ego is integrated by our own kinematic bicycle from the applied control and
+    pushed into the simulator each tick; everything else is the simulator's.
+    """
+
+    route: EgoRoute
+
+    @abc.abstractmethod
+    def reset(self) -> WorldState:
+        """Start the simulation, warm up background traffic, place the ego."""
+
+    @abc.abstractmethod
+    def step(self, control: AppliedControl) -> WorldState:
+        """Advance one tick with the ego under ``control``."""
+
+    @abc.abstractmethod
+    def close(self) -> None:
+        """Release the simulator; safe to call twice."""
+
+    @property
+    @abc.abstractmethod
+    def ego(self) -> EgoState:
+        """The ego's current state."""
+
+    def __enter__(self) -> World:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+
+#: Backends by name; each module registers its factory when imported.
+BACKENDS: Registry[type[World]] = Registry("world backend")

@@ -1,0 +1,294 @@
+"""SUMO world through libsumo: the only module that imports libsumo.
+
+libsumo runs one simulation per process and its errors can be fatal, so:
+- a second start while one runs raises :class:`SimulationAlreadyRunning` (libsumo would
+  silently replace the running simulation);
+- the network is validated before start (a malformed net can crash the process), and
+  every route has been checked for connections by sumolib beforehand;
+- after a failed start everything is closed, so the next start works;
+- junction collision checks are on and nothing is teleported.
+
+The ego is moved every tick with ``vehicle.moveToXY`` (route keeping) plus ``setSpeed``
+under speed mode 0: SUMO's traffic sees and reacts to it, while its motion is ours.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+from pathlib import Path
+
+import libsumo
+import numpy as np
+
+from testbed.datatypes import (
+    AppliedControl,
+    EgoState,
+    RoadUsers,
+    TrafficSignal,
+    WorldState,
+)
+from testbed.errors import InputError, SimulationAlreadyRunning, SimulationError
+from testbed.scenario import Scenario
+from testbed.sim.base import BACKENDS, World
+from testbed.sim.dynamics import DEFAULT_VEHICLE, VehicleParams, step_bicycle
+from testbed.sim.network import BuiltNetwork, validate_net_file
+from testbed.sim.route import EgoRoute
+from testbed.sim.traffic import EGO_TYPE, background_flows, write_route_file
+
+EGO_ID = "ego"
+
+_active: SumoWorld | None = None
+
+
+def _nav_to_heading(angle_deg: float) -> float:
+    """SUMO's angle (degrees, clockwise from north) to our heading (CCW from +x)."""
+    return math.atan2(math.cos(math.radians(angle_deg)), math.sin(math.radians(angle_deg)))
+
+
+class SumoWorld(World):
+    """One SUMO simulation with the ego pushed in by our bicycle model.
+
+    Args:
+        scenario: the scenario (traffic, step, duration).
+        network: the built network.
+        route: the ego's route, built from the same network.
+        net: the sumolib network (for flow validation).
+        seed: episode seed (SUMO's ``--seed`` and the warm-up draw).
+        rng: the episode's generator for this backend's own draws.
+    """
+
+    def __init__(self, scenario: Scenario, network: BuiltNetwork, route: EgoRoute,
+                 net: object, seed: int, rng: np.random.Generator,
+                 vehicle: VehicleParams = DEFAULT_VEHICLE) -> None:
+        self.scenario = scenario
+        self.network = network
+        self.route = route
+        self.seed = seed
+        self.vehicle = vehicle
+        self._rng = rng
+        self._dt = scenario.step_s
+        src = scenario.source or "<scenario>"
+        validate_net_file(network.net_file, src)
+        # Validated now, so a bad flow fails before anything runs.
+        self._flows = background_flows(scenario, network, net)  # type: ignore[arg-type]
+        self._tmp: tempfile.TemporaryDirectory[str] | None = None
+        self._ego: EgoState | None = None
+        self._time = 0.0
+        self._types: dict[str, tuple[float, float, str]] = {}
+        self._tls: tuple[str, ...] = ()
+        self._running = False
+        self.warmup_s = 0.0
+        self.sumo_collisions: list[str] = []
+
+    @property
+    def ego(self) -> EgoState:
+        if self._ego is None:
+            raise SimulationError("the world has not been reset")
+        return self._ego
+
+    # -- lifecycle -----------------------------------------------------------------
+    def _start_sumo(self) -> None:
+        global _active
+        if _active is not None and _active is not self:
+            raise SimulationAlreadyRunning(
+                "a SUMO simulation is already running in this process; libsumo allows one "
+                "per process (close it first, or run each episode in its own process)")
+        self._tmp = tempfile.TemporaryDirectory(prefix="testbed-sumo-")
+        tmp = Path(self._tmp.name)
+        routes = tmp / "routes.rou.xml"
+        lo, hi = self.scenario.traffic.warmup_s
+        self.warmup_s = round(float(self._rng.uniform(lo, hi)) / self._dt) * self._dt
+        end = self.warmup_s + self.scenario.duration_s + 60.0
+        write_route_file(routes, self.scenario, self._flows, list(self.route.edges), end)
+        args = [
+            "sumo", "-n", str(self.network.net_file), "-r", str(routes),
+            "--step-length", f"{self._dt}", "--seed", str(self.seed),
+            "--collision.check-junctions", "true", "--collision.action", "warn",
+            "--collision.mingap-factor", "0", "--time-to-teleport", "-1",
+            "--time-to-teleport.disconnected", "-1", "--no-step-log", "true",
+            "--no-warnings", "true", "--error-log", str(tmp / "errors.log"),
+            "--end", f"{end:.1f}", "--route-steps", "0",
+        ]
+        _active = self
+        try:
+            libsumo.start(args)
+        except Exception as exc:
+            self._close_sumo()
+            log = (tmp / "errors.log")
+            detail = log.read_text(errors="replace").strip() if log.exists() else ""
+            raise SimulationError(f"SUMO failed to start: {exc}. {detail}".strip()) from None
+        self._running = True
+        self._tls = tuple(libsumo.trafficlight.getIDList())
+
+    def _close_sumo(self) -> None:
+        global _active
+        try:
+            libsumo.close()
+        except Exception:  # libsumo raises when nothing is loaded; close is idempotent
+            pass
+        if _active is self:
+            _active = None
+        self._running = False
+        if self._tmp is not None:
+            self._tmp.cleanup()
+            self._tmp = None
+
+    def close(self) -> None:
+        self._close_sumo()
+
+    def reset(self) -> WorldState:
+        if self._running:
+            self._close_sumo()
+        self._start_sumo()
+        try:
+            return self._place_ego()
+        except Exception:
+            self._close_sumo()
+            raise
+
+    def _place_ego(self) -> WorldState:
+        n_warm = int(round(self.warmup_s / self._dt))
+        for _ in range(n_warm):
+            libsumo.simulationStep()
+        lane = self.route.lanes[0]
+        pos = min(self.scenario.ego.depart_pos_m, self.route.crossings[0].s_stop - 10.0
+                  if self.route.crossings else self.scenario.ego.depart_pos_m)
+        # Wait (deterministically) until no background car is near the ego's start.
+        for _ in range(600):
+            near = [libsumo.vehicle.getLanePosition(v)
+                    for v in libsumo.lane.getLastStepVehicleIDs(lane)]
+            if all(p < pos - self.vehicle.length_m - 3.0 or p > pos + 25.0 for p in near):
+                break
+            libsumo.simulationStep()
+            self.warmup_s += self._dt
+        else:
+            raise SimulationError(f"entry lane {lane} never cleared for the ego")
+        x, y = self.route.path.point_at(pos - self.vehicle.length_m / 2.0)
+        heading = self.route.path.heading_at(pos - self.vehicle.length_m / 2.0)
+        speed = self.scenario.ego.initial_speed_mps
+        libsumo.vehicle.add(EGO_ID, "ego_route", typeID=EGO_TYPE, depart="now",
+                            departLane=str(self.route.depart_lane_index),
+                            departPos=f"{pos:.2f}", departSpeed=f"{speed:.2f}")
+        libsumo.vehicle.setSpeedMode(EGO_ID, 0)
+        libsumo.vehicle.setLaneChangeMode(EGO_ID, 0)
+        self._ego = EgoState(x, y, heading, speed, length_m=self.vehicle.length_m,
+                             width_m=self.vehicle.width_m)
+        self._time = 0.0
+        self._push_ego()
+        libsumo.simulationStep()
+        return self._observe()
+
+    # -- ticking -------------------------------------------------------------------
+    def _push_ego(self) -> None:
+        e = self.ego
+        half = 0.5 * e.length_m
+        fx = e.x_m + half * math.cos(e.heading_rad)
+        fy = e.y_m + half * math.sin(e.heading_rad)
+        angle = (90.0 - math.degrees(e.heading_rad)) % 360.0
+        try:
+            libsumo.vehicle.moveToXY(EGO_ID, "", -1, fx, fy, angle, 1)
+        except libsumo.TraCIException:
+            # Off the route's lanes (the loop ends the episode as off-road): place freely.
+            libsumo.vehicle.moveToXY(EGO_ID, "", -1, fx, fy, angle, 2)
+        libsumo.vehicle.setSpeed(EGO_ID, e.speed_mps)
+
+    def step(self, control: AppliedControl) -> WorldState:
+        if not self._running:
+            raise SimulationError("step() on a world that is not running")
+        self._ego = step_bicycle(self.ego, control, self._dt, self.vehicle)
+        self._push_ego()
+        try:
+            libsumo.simulationStep()
+        except libsumo.FatalTraCIError as exc:
+            self._close_sumo()
+            raise SimulationError(f"SUMO failed at t={self._time:.1f} s: {exc}") from None
+        self._time = round(self._time + self._dt, 9)
+        return self._observe()
+
+    def _observe(self) -> WorldState:
+        veh = libsumo.vehicle
+        ids = [v for v in veh.getIDList() if v != EGO_ID]
+        n = len(ids)
+        xy = np.empty((n, 2))
+        heading = np.empty(n)
+        speed = np.empty(n)
+        accel = np.empty(n)
+        length = np.empty(n)
+        width = np.empty(n)
+        signals = np.empty(n, dtype=np.int64)
+        lane_pos = np.empty(n)
+        lanes: list[str] = []
+        kinds: list[str] = []
+        types = self._types
+        for i, vid in enumerate(ids):
+            t = types.get(vid)
+            if t is None:
+                t = (veh.getLength(vid), veh.getWidth(vid), veh.getTypeID(vid))
+                types[vid] = t
+            fx, fy = veh.getPosition(vid)
+            h = _nav_to_heading(veh.getAngle(vid))
+            xy[i, 0] = fx - 0.5 * t[0] * math.cos(h)
+            xy[i, 1] = fy - 0.5 * t[0] * math.sin(h)
+            heading[i] = h
+            speed[i] = veh.getSpeed(vid)
+            accel[i] = veh.getAcceleration(vid)
+            signals[i] = veh.getSignals(vid)
+            lanes.append(veh.getLaneID(vid))
+            lane_pos[i] = veh.getLanePosition(vid)
+            length[i] = t[0]
+            width[i] = t[1]
+            kinds.append(t[2])
+        for vid in libsumo.simulation.getArrivedIDList():
+            types.pop(vid, None)
+        for c in libsumo.simulation.getCollisions():
+            if EGO_ID in (c.collider, c.victim):
+                self.sumo_collisions.append(c.victim if c.collider == EGO_ID else c.collider)
+        others = RoadUsers(tuple(ids), xy, heading, speed, accel, length, width, signals,
+                           tuple(lanes), lane_pos, tuple(kinds))
+        sig = tuple(TrafficSignal(t, libsumo.trafficlight.getRedYellowGreenState(t))
+                    for t in self._tls)
+        ego_lane = veh.getLaneID(EGO_ID) if EGO_ID in veh.getIDList() else ""
+        return WorldState(self._time, self.ego, others, sig, ego_lane)
+
+
+def raw_step_benchmark(net_file: Path, route_file: Path, steps: int, seed: int = 0
+                       ) -> tuple[float, float]:
+    """Reference figure: plain libsumo stepping plus reading every vehicle with getters.
+
+    Returns (step seconds per tick, read seconds per tick).
+    """
+    import time
+
+    if _active is not None:
+        raise SimulationAlreadyRunning("a SUMO simulation is already running")
+    libsumo.start(["sumo", "-n", str(net_file), "-r", str(route_file), "--seed", str(seed),
+                   "--step-length", "0.1", "--no-step-log", "true", "--no-warnings", "true",
+                   "--time-to-teleport", "-1", "--collision.check-junctions", "true",
+                   "--collision.action", "warn"])
+    try:
+        t_step = t_read = 0.0
+        veh = libsumo.vehicle
+        for _ in range(steps):
+            t0 = time.perf_counter()
+            libsumo.simulationStep()
+            t1 = time.perf_counter()
+            for vid in veh.getIDList():
+                veh.getPosition(vid)
+                veh.getAngle(vid)
+                veh.getSpeed(vid)
+                veh.getAcceleration(vid)
+                veh.getLaneID(vid)
+                veh.getLanePosition(vid)
+                veh.getSignals(vid)
+            t2 = time.perf_counter()
+            t_step += t1 - t0
+            t_read += t2 - t1
+        return t_step / steps, t_read / steps
+    finally:
+        libsumo.close()
+
+
+BACKENDS.register("sumo", SumoWorld)
+
+__all__ = ["EGO_ID", "InputError", "SumoWorld", "raw_step_benchmark"]

@@ -1,0 +1,115 @@
+"""Background traffic for SUMO: vehicle types and Poisson flows, written as a route file.
+
+Written by us from the scenario, so it is always well formed; every flow is checked for a
+connection with sumolib before SUMO sees it (SUMO only fails at the first step otherwise).
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import sumolib
+
+from testbed.datatypes import Manoeuvre
+from testbed.errors import InputError
+from testbed.scenario import Scenario
+from testbed.sim.dynamics import DEFAULT_VEHICLE
+from testbed.sim.network import BuiltNetwork
+from testbed.sim.route import edge_manoeuvre, shortest_edges
+
+EGO_TYPE = "ego"
+BACKGROUND_TYPE = "background"
+
+#: SUMO vehicle types by kind (SUMO's defaults for the class, urban speed spread).
+VTYPES: dict[str, dict[str, str]] = {
+    "passenger": {"vClass": "passenger", "length": "4.6", "width": "1.8", "accel": "2.6",
+                  "decel": "4.5", "emergencyDecel": "9", "sigma": "0.5", "tau": "1.0",
+                  "speedFactor": "normc(1,0.1,0.2,2)"},
+    "truck": {"vClass": "truck", "length": "9.5", "width": "2.5", "accel": "1.3",
+              "decel": "4.0", "emergencyDecel": "7", "sigma": "0.5", "tau": "1.2",
+              "speedFactor": "normc(0.95,0.05,0.2,2)"},
+    "motorcycle": {"vClass": "motorcycle", "length": "2.2", "width": "0.9", "accel": "4.0",
+                   "decel": "7.0", "emergencyDecel": "9", "sigma": "0.5", "tau": "1.0",
+                   "speedFactor": "normc(1.05,0.1,0.2,2)"},
+}
+
+
+@dataclass(frozen=True, slots=True)
+class Flow:
+    entry_edge: str
+    exit_edge: str
+    vehs_per_hour: float
+
+
+def _edge_of(network: BuiltNetwork, name: str, incoming: bool, source: str, where: str
+             ) -> str:
+    if not network.approaches:
+        return name  # user networks name edges directly
+    try:
+        app = network.approaches[name]
+    except KeyError:
+        known = ", ".join(sorted(network.approaches))
+        raise InputError(source, where, f"unknown approach {name!r} (known: {known})") from None
+    return app.incoming_edge if incoming else app.outgoing_edge
+
+
+def background_flows(scenario: Scenario, network: BuiltNetwork, net: sumolib.net.Net
+                     ) -> list[Flow]:
+    """Every background flow, validated against the network."""
+    src = scenario.source or "<scenario>"
+    tc = scenario.traffic
+    flows: list[Flow] = []
+    split = {Manoeuvre.LEFT: tc.turn_split.left, Manoeuvre.STRAIGHT: tc.turn_split.straight,
+             Manoeuvre.RIGHT: tc.turn_split.right, Manoeuvre.U_TURN: tc.turn_split.u_turn}
+    if tc.approach_vph > 0 and network.approaches:
+        for a_in in sorted(network.approaches):
+            e_in = network.approaches[a_in].incoming_edge
+            by_kind: dict[Manoeuvre, list[str]] = {}
+            for a_out in sorted(network.approaches):
+                e_out = network.approaches[a_out].outgoing_edge
+                if net.getShortestPath(net.getEdge(e_in), net.getEdge(e_out))[0] is None:
+                    continue
+                by_kind.setdefault(edge_manoeuvre(net, e_in, e_out), []).append(e_out)
+            total = sum(split[k] for k in by_kind)
+            for kind, outs in by_kind.items():
+                share = split[kind] / total if total > 0 else 0.0
+                for e_out in outs:
+                    rate = tc.approach_vph * tc.density * share / len(outs)
+                    if rate > 0:
+                        flows.append(Flow(e_in, e_out, rate))
+    for i, f in enumerate(tc.flows):
+        where = f"traffic.flows[{i}]"
+        e_in = _edge_of(network, f.entry, True, src, f"{where}.entry")
+        e_out = _edge_of(network, f.exit, False, src, f"{where}.exit")
+        shortest_edges(net, e_in, e_out, src, where)
+        if f.vehs_per_hour * tc.density > 0:
+            flows.append(Flow(e_in, e_out, f.vehs_per_hour * tc.density))
+    return flows
+
+
+def write_route_file(path: Path, scenario: Scenario, flows: list[Flow], ego_edges: list[str],
+                     end_s: float) -> None:
+    """Vehicle types, the ego's route, and the background flows (Poisson arrivals)."""
+    root = ET.Element("routes")
+    vp = DEFAULT_VEHICLE
+    ET.SubElement(root, "vType", id=EGO_TYPE, vClass="passenger", length=str(vp.length_m),
+                  width=str(vp.width_m), color="1,0,0", minGap="0")
+    dist = ET.SubElement(root, "vTypeDistribution", id=BACKGROUND_TYPE)
+    mix = scenario.traffic.vehicle_mix
+    total = sum(mix.values())
+    for kind in sorted(mix):
+        if mix[kind] > 0:
+            ET.SubElement(dist, "vType", id=kind, probability=f"{mix[kind] / total:.6f}",
+                          **VTYPES[kind])
+    ET.SubElement(root, "route", id="ego_route", edges=" ".join(ego_edges))
+    for i, f in enumerate(flows):
+        ET.SubElement(root, "flow", id=f"bg{i}", type=BACKGROUND_TYPE, begin="0",
+                      end=f"{end_s:.1f}", period=f"exp({f.vehs_per_hour / 3600.0:.8f})",
+                      departLane="best", departSpeed="max", departPos="base",
+                      **{"from": f.entry_edge, "to": f.exit_edge})
+    ET.indent(root)
+    tmp = path.with_suffix(".tmp")
+    ET.ElementTree(root).write(tmp, encoding="utf-8", xml_declaration=True)
+    tmp.replace(path)
