@@ -48,6 +48,19 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from testbed.battery.calibrate import calibrate
+
+    for s in args.scenarios:
+        if not Path(s).is_file():
+            raise InputError(s, "", "scenario file not found")
+    if args.seeds < 1 or args.workers < 1:
+        raise InputError("--seeds/--workers", "", "must be >= 1")
+    calibrate(args.scenarios, args.profiles, args.seeds, args.workers, Path(args.out))
+    print((Path(args.out) / "drivers.md").read_text())
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="testbed", description=__doc__.splitlines()[0] if __doc__ else None)
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -59,6 +72,13 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--backend", choices=[b.value for b in Backend], default=None)
     run.add_argument("--out", required=True, help="output directory")
     run.set_defaults(func=_cmd_run)
+    cal = sub.add_parser("calibrate", help="collision and hazard rates of driver profiles")
+    cal.add_argument("scenarios", nargs="+", help="scenario YAML files")
+    cal.add_argument("--profiles", nargs="+", default=["attentive", "distracted"])
+    cal.add_argument("--seeds", type=int, default=50)
+    cal.add_argument("--workers", type=int, default=2)
+    cal.add_argument("--out", required=True, help="output directory")
+    cal.set_defaults(func=_cmd_calibrate)
     bench = sub.add_parser("bench", help="measure closed-loop speed against raw libsumo")
     bench.add_argument("--out", required=True, help="output JSON file")
     bench.add_argument("--quick", action="store_true", help="a short run (smoke test)")

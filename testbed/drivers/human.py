@@ -38,8 +38,8 @@ class Cues:
     eyes_on_road: bool
     leader_s: float = math.inf  # rear of the nearest road user ahead on the path
     leader_v: float = 0.0
-    # per crossing index: list of (conflict index, distance to conflict, speed, ego yields)
-    foes: dict[int, list[tuple[int, float, float, bool]]] = field(default_factory=dict)
+    # per crossing index: (conflict index, distance to conflict, speed, accel, ego yields)
+    foes: dict[int, list[tuple[int, float, float, float, bool]]] = field(default_factory=dict)
     signals: dict[int, str] = field(default_factory=dict)
 
 
@@ -113,7 +113,8 @@ class HumanDriver:
                             continue  # it has red: trust that it stops
                     d = fe.dist_m - float(others.lane_pos_m[j])
                     cues.foes.setdefault(i, []).append(
-                        (fe.conflict, d, float(others.speed_mps[j]), fe.ego_yields))
+                        (fe.conflict, d, float(others.speed_mps[j]),
+                         float(others.accel_mps2[j]), fe.ego_yields))
         self._blockers(world, s_front, on_path, cues)
         return cues
 
@@ -191,30 +192,49 @@ class HumanDriver:
             return (-v0 + math.sqrt(v0 * v0 + 2 * a * max(dist, 0.0))) / a
         return t1 + (dist - d1) / v_cap
 
-    def _gap_ok(self, i: int, c: JunctionCrossing, cues: Cues, age: float, s_front: float,
-                v: float) -> bool:
+    @staticmethod
+    def _foe_arrival(d: float, v: float, a: float) -> float:
+        """When a foe reaches the conflict point. Drivers expect a car pulling away to keep
+        accelerating (to about the urban limit), not to hold its current speed."""
+        a = max(a, 1.0) if v < 12.0 else 0.0
+        v_cap = 14.0
+        if a <= 0.0:
+            return d / v if v > 0.1 else math.inf
+        t1 = max(v_cap - v, 0.0) / a
+        d1 = v * t1 + 0.5 * a * t1 * t1
+        if d <= d1:
+            return (-v + math.sqrt(v * v + 2 * a * d)) / a
+        return t1 + (d - d1) / v_cap
+
+    def _first_refused(self, i: int, c: JunctionCrossing, cues: Cues, age: float,
+                       s_front: float, v: float) -> float | None:
+        """Arc length of the first conflict point whose gap the driver refuses (None
+        when every gap is accepted)."""
         t_c = self._critical_gap(c)
         length = self.vehicle.length_m
-        for k, d, v_foe, yields in cues.foes.get(i, []):
-            if not yields and c.link_state not in "gm":
-                continue
+        refused: float | None = None
+        for k, d, v_foe, a_foe, yields in cues.foes.get(i, []):
             if not yields:
                 continue
+            s_conf = c.conflict_s[k]
+            if s_front > s_conf + 1.0:
+                continue  # the ego is already past this point
             d_now = d - v_foe * age
             if d_now < -12.0:
                 continue  # already through the conflict point
-            if d_now <= 0.5:
-                return False
-            t_foe = d_now / v_foe if v_foe > 0.5 else math.inf
-            if t_foe == math.inf:
-                continue
-            s_conf = c.conflict_s[k]
-            t_clear = self._time_to_cover(s_conf - s_front + length + 1.0, v)
-            t_clear0 = self._time_to_cover(s_conf - c.s_stop + length + 1.0, 0.0)
-            margin = max(0.5, t_c - t_clear0)
-            if t_foe < t_clear + margin:
-                return False
-        return True
+            if v_foe < 0.5 and d_now > 3.0 and a_foe < 0.5:
+                continue  # waiting at its own line
+            if d_now > 0.5:
+                t_foe = self._foe_arrival(d_now, v_foe, a_foe)
+                t_clear = self._time_to_cover(s_conf - s_front + length + 1.0, v)
+                t_clear0 = self._time_to_cover(s_conf - c.s_stop + length + 1.0, 0.0)
+                # From a standstill at the line this is exactly the HCM critical gap.
+                margin = max(1.0, t_c - t_clear0)
+                if t_foe >= t_clear + margin:
+                    continue
+            if refused is None or s_conf < refused:
+                refused = s_conf
+        return refused
 
     def _idm(self, v: float, v_des: float, gap: float, v_lead: float) -> float:
         p = self.p
@@ -250,13 +270,14 @@ class HumanDriver:
     def _accel(self, cues: Cues | None, age: float, s_front: float, v: float) -> float:
         p = self.p
         slow_at, slow_to = math.inf, 0.0
-        stop_gap = math.inf
+        stop_at = math.inf  # arc length where the driver means to stop
         for i, c in enumerate(self.route.crossings):
-            if s_front >= c.s_stop + 0.5:
-                continue  # committed: past the stop line
-            must_stop = False
+            if s_front >= c.s_exit:
+                continue
+            past_line = s_front >= c.s_stop + 0.5
             gap_line = c.s_stop - s_front
-            if cues is not None and i in cues.signals:
+            must_stop = False
+            if not past_line and cues is not None and i in cues.signals:
                 ch = cues.signals[i]
                 if ch in "rRu":
                     must_stop = True
@@ -267,25 +288,29 @@ class HumanDriver:
                     must_stop = self._amber[i]
                 else:
                     self._amber.pop(i, None)
-            if c.stop_sign and i not in self._stopped_at:
+            if not past_line and c.stop_sign and i not in self._stopped_at:
                 if v < 0.3 and gap_line < p.min_gap_m + 3.0:
                     self._stopped_at.add(i)
                 else:
                     must_stop = True
-            yields_here = c.stop_sign or c.link_state in "mg" or any(
-                y for _, _, _, y in (cues.foes.get(i, []) if cues else []))
-            if not must_stop and cues is not None and not self._gap_ok(i, c, cues, age,
-                                                                        s_front, v):
-                must_stop = True
-            if yields_here and slow_at == math.inf:
+            if not past_line and (c.stop_sign or c.link_state in "mg" or any(
+                    f[4] for f in (cues.foes.get(i, []) if cues else []))):
                 slow_at, slow_to = c.s_stop, p.yield_approach_speed_mps
-            if must_stop:
-                needed = v * v / (2.0 * max(gap_line, 0.1))
-                if needed <= p.max_decel_mps2:
-                    stop_gap = gap_line + p.min_gap_m - 1.0
+            target = c.s_stop if must_stop else math.inf
+            if cues is not None and not must_stop:
+                refused = self._first_refused(i, c, cues, age, s_front, v)
+                if refused is not None:
+                    # Before the line wait at the line; in the junction, short of the
+                    # conflict point (as a left-turner waits in the middle).
+                    target = c.s_stop if not past_line else refused - 3.0
+            if target < math.inf:
+                gap = target - s_front
+                if gap > -0.5 and v * v / (2.0 * max(gap, 0.1)) <= p.max_decel_mps2:
+                    stop_at = target
             break  # only the next junction matters until it is passed
         v_des = self._desired_speed(s_front, slow_at, slow_to)
-        a = self._idm(v, v_des, stop_gap, 0.0)
+        a = self._idm(v, v_des, stop_at - s_front + p.min_gap_m - 1.0
+                      if stop_at < math.inf else math.inf, 0.0)
         if cues is not None and cues.leader_s < math.inf:
             lead_s = cues.leader_s + cues.leader_v * age
             a = min(a, self._idm(v, v_des, lead_s - s_front, cues.leader_v))

@@ -1,23 +1,23 @@
-<!-- Lane use of every approach: lane 0 through+right, lane 1 through, lane 2 left and U-turn (as netconvert would guess). Lefts go to the exit lane nearest the centre line, U-turns to the outer one for a wider turn. -->
+<!-- Lane use of every approach: lane 0 through+right, lane 1 through, lane 2 left and U-turn (as netconvert would guess). Lefts and U-turns go to the exit lane nearest the centre line. -->
 <connections>
     <connection from="N2C" to="C2W" fromLane="0" toLane="0"/>
     <connection from="N2C" to="C2S" fromLane="0" toLane="0"/>
     <connection from="N2C" to="C2S" fromLane="1" toLane="1"/>
     <connection from="N2C" to="C2E" fromLane="2" toLane="1"/>
-    <connection from="N2C" to="C2N" fromLane="2" toLane="0"/>
+    <connection from="N2C" to="C2N" fromLane="2" toLane="1"/>
     <connection from="E2C" to="C2N" fromLane="0" toLane="0"/>
     <connection from="E2C" to="C2W" fromLane="0" toLane="0"/>
     <connection from="E2C" to="C2W" fromLane="1" toLane="1"/>
     <connection from="E2C" to="C2S" fromLane="2" toLane="1"/>
-    <connection from="E2C" to="C2E" fromLane="2" toLane="0"/>
+    <connection from="E2C" to="C2E" fromLane="2" toLane="1"/>
     <connection from="S2C" to="C2E" fromLane="0" toLane="0"/>
     <connection from="S2C" to="C2N" fromLane="0" toLane="0"/>
     <connection from="S2C" to="C2N" fromLane="1" toLane="1"/>
     <connection from="S2C" to="C2W" fromLane="2" toLane="1"/>
-    <connection from="S2C" to="C2S" fromLane="2" toLane="0"/>
+    <connection from="S2C" to="C2S" fromLane="2" toLane="1"/>
     <connection from="W2C" to="C2S" fromLane="0" toLane="0"/>
     <connection from="W2C" to="C2E" fromLane="0" toLane="0"/>
     <connection from="W2C" to="C2E" fromLane="1" toLane="1"/>
     <connection from="W2C" to="C2N" fromLane="2" toLane="1"/>
-    <connection from="W2C" to="C2W" fromLane="2" toLane="0"/>
+    <connection from="W2C" to="C2W" fromLane="2" toLane="1"/>
 </connections>

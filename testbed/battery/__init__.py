@@ -1,0 +1,1 @@
+"""Scenario batteries: running many episodes, one process each, and their statistics."""

@@ -1,0 +1,61 @@
+"""Run episodes in worker processes, one episode per process.
+
+libsumo allows one simulation per process and a malformed network can kill the
+process, so every episode gets a fresh process (``maxtasksperchild=1``); an episode
+that raises is reported as failed with its cause and the others go on.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import traceback
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from tqdm import tqdm
+
+from testbed.scenario import DriverConfig, load_scenario
+
+
+@dataclass(frozen=True, slots=True)
+class EpisodeSpec:
+    """One episode to run: a scenario file, a seed and optionally a driver profile."""
+
+    scenario: str
+    seed: int
+    profile: str | None = None
+
+
+def run_spec(spec: EpisodeSpec) -> dict[str, object]:
+    """Run one episode in this process and return its summary (or the failure)."""
+    from testbed.loop.episode import run_episode
+    from testbed.loop.setup import prepare
+
+    try:
+        scenario = load_scenario(Path(spec.scenario))
+        if spec.profile is not None:
+            scenario = replace(scenario, driver=DriverConfig(profile=spec.profile))
+        summary = run_episode(prepare(scenario, seed=spec.seed)).summary
+        return {**summary, "scenario_file": spec.scenario, "failed": False}
+    except Exception as exc:  # reported per episode; the battery goes on
+        return {"scenario_file": spec.scenario, "seed": spec.seed,
+                "driver_profile": spec.profile, "failed": True,
+                "error": f"{type(exc).__name__}: {exc}",
+                "traceback": traceback.format_exc(limit=5)}
+
+
+def run_many(specs: Iterable[EpisodeSpec], workers: int = 1, desc: str = "episodes"
+             ) -> Iterator[dict[str, object]]:
+    """Yield each episode's summary as it finishes (order of completion)."""
+    specs = list(specs)
+    ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+    with ctx.Pool(max(1, workers), maxtasksperchild=1) as pool, \
+            tqdm(total=len(specs), desc=desc, unit="ep", dynamic_ncols=True, disable=None) as bar:
+        hazards = failures = 0
+        for res in pool.imap_unordered(run_spec, specs):
+            hazards += bool(res.get("hazardous"))
+            failures += bool(res.get("failed"))
+            bar.set_postfix(hazardous=hazards, failed=failures)
+            bar.update()
+            yield res
