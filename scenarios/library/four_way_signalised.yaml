@@ -4,4 +4,4 @@ network: {library: four_way_signalised}
 ego: {entry: south, manoeuvre: left}
 traffic: {approach_vph: 250}
 driver: {profile: attentive}
-duration_s: 90
+duration_s: 120

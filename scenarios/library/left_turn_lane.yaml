@@ -4,4 +4,4 @@ network: {library: left_turn_lane}
 ego: {entry: south, manoeuvre: left}
 traffic: {approach_vph: 500}
 driver: {profile: attentive}
-duration_s: 90
+duration_s: 120

@@ -4,4 +4,4 @@ network: {library: roundabout}
 ego: {entry: south, manoeuvre: left}
 traffic: {approach_vph: 350}
 driver: {profile: attentive}
-duration_s: 90
+duration_s: 120

@@ -3,9 +3,9 @@ description: Left turn from the minor stem of a T-junction across both major-roa
 network: {library: t_junction}
 ego: {entry: south, manoeuvre: left}
 traffic:
-  approach_vph: 150
+  approach_vph: 100
   flows:
-    - {entry: east, exit: west, vehs_per_hour: 250}
-    - {entry: west, exit: east, vehs_per_hour: 250}
+    - {entry: east, exit: west, vehs_per_hour: 300}
+    - {entry: west, exit: east, vehs_per_hour: 300}
 driver: {profile: attentive}
-duration_s: 90
+duration_s: 120

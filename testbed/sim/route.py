@@ -25,6 +25,10 @@ from testbed.sim.polyline import Polyline
 #: How far upstream of a conflicting connection a driver looks for traffic, metres.
 FOE_LOOKBACK_M = 120.0
 
+#: Half the ego's width plus half a wide car's, with a margin: footprints of two movements
+#: closer than this overlap.
+CONFLICT_HALF_WIDTHS_M = 2.1
+
 #: Connection directions (sumolib) compatible with what a foe's indicators show.
 _DIRS_FOR_BLINKER = {"left": frozenset("lLt"), "right": frozenset("rR"), "none": frozenset("s")}
 
@@ -321,16 +325,11 @@ def _crossing(net: sumolib.net.Net, ego_conn: sumolib.net.connection.Connection,
                 if not foe_via:
                     continue
                 foe_line = LineString(_line(net, foe_via))
-                hit = ego_line.intersection(foe_line)
-                if hit.is_empty:
+                zone = _conflict_zone(ego_line, foe_line)
+                if zone is None:
                     continue
-                # The first point where the two movements meet, along the ego's path.
-                pts = [hit] if hit.geom_type == "Point" else list(
-                    getattr(hit, "geoms", [])) or [Point(hit.coords[0])]
-                pts = [p if p.geom_type == "Point" else Point(p.coords[0]) for p in pts]
-                p0 = min(pts, key=lambda p: ego_line.project(p))
-                s_c = s_stop + float(ego_line.project(p0))
-                d_foe = float(foe_line.project(p0))
+                s_c = s_stop + zone[0]
+                d_foe = zone[1]
                 ego_yields = bool(node.forbids(foe, ego_conn))
                 k = len(conflict_s)
                 conflict_s.append(s_c)
@@ -355,6 +354,31 @@ def _crossing(net: sumolib.net.Net, ego_conn: sumolib.net.connection.Connection,
             e.getPriority() for e in node.getIncoming() if e.getFunction() != "internal"),
         roundabout=any(node.getID() in r.getNodes() for r in net.getRoundabouts()),
     )
+
+
+def _first_along(line: LineString, part: object) -> float | None:
+    """Arc length along ``line`` of the first point of ``part`` (a piece of it)."""
+    if part.is_empty:  # type: ignore[attr-defined]
+        return None
+    geoms = getattr(part, "geoms", [part])
+    return min(float(line.project(Point(c))) for g in geoms for c in g.coords)
+
+
+def _conflict_zone(ego_line: LineString, foe_line: LineString) -> tuple[float, float] | None:
+    """Where two movements' footprints first meet: (arc length along the ego's
+    movement, along the foe's), or None if they never come within a car width.
+
+    Paths meeting at a shallow angle (merges, roundabout exits) touch as footprints
+    well before their centre lines cross, so the zone starts where the lines come
+    within CONFLICT_HALF_WIDTHS_M of each other.
+    """
+    s_e = _first_along(ego_line, ego_line.intersection(foe_line.buffer(CONFLICT_HALF_WIDTHS_M)))
+    if s_e is None:
+        return None
+    s_f = _first_along(foe_line, foe_line.intersection(ego_line.buffer(CONFLICT_HALF_WIDTHS_M)))
+    if s_f is None:
+        return None
+    return s_e, s_f
 
 
 def _add_upstream(lane: sumolib.net.lane.Lane, dist: float, k: int, ego_yields: bool,
