@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -143,7 +144,7 @@ def test_braking_stops_at_v2_over_2a(v0: float, decel: float) -> None:
     states = _run(EgoState(0.0, 0.0, 0.0, v0), AppliedControl(0.0, -decel), dt, n)
     speeds = [s.speed_mps for s in states]
     assert min(speeds) >= 0.0
-    assert all(b <= a for a, b in zip(speeds, speeds[1:], strict=False))
+    assert all(b <= a for a, b in itertools.pairwise(speeds))
     assert speeds[-1] == 0.0
     assert states[-1].x_m == pytest.approx(v0 * v0 / (2 * decel), abs=1e-9)
     assert states[-1].y_m == pytest.approx(0.0, abs=1e-12)

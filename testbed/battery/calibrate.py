@@ -11,6 +11,7 @@ import json
 import math
 from collections import defaultdict
 from pathlib import Path
+from typing import Any
 
 from testbed.battery.pool import EpisodeSpec, run_many
 
@@ -35,7 +36,7 @@ def calibrate(scenarios: list[str], profiles: list[str], seeds: int, workers: in
     for r in rows:
         groups[(str(r.get("intersection", r["scenario_file"])), str(r["driver_profile"]))
                ].append(r)
-    table = []
+    table: list[dict[str, Any]] = []
     for (inter, prof), rs in sorted(groups.items()):
         ok = [r for r in rs if not r["failed"]]
         n = len(ok)

@@ -69,6 +69,7 @@ class HumanDriver:
         self._drift = 0.0
         self._stopped_at: set[int] = set()
         self._amber: dict[int, bool] = {}
+        self._going: set[int] = set()
         self.s_m = 0.0
         self.lateral_m = 0.0
         self.eyes_on_road = True
@@ -152,7 +153,7 @@ class HumanDriver:
         return chosen, now - chosen.time_s
 
     # -- attention -------------------------------------------------------------------
-    def _update_glance(self, s_front: float) -> None:
+    def _update_glance(self, s_front: float, speed: float = 0.0) -> None:
         p = self.p
         if self._glance_left_s > 0:
             self._glance_left_s -= self.dt
@@ -161,7 +162,11 @@ class HumanDriver:
                 self._since_glance_s = 0.0
             return
         self._since_glance_s += self.dt
-        in_junction = any(c.s_stop - 5.0 < s_front < c.s_exit for c in self.route.crossings)
+        # Drivers do not look away in a junction or within a few seconds of reaching
+        # one; they do while standing at it on the brake (a phone at a stop line).
+        stopped = speed < 0.3 and self._held.brake > 0.0
+        in_junction = not stopped and any(
+            c.s_stop - max(5.0, 3.0 * speed) < s_front < c.s_exit for c in self.route.crossings)
         if (not in_junction and self._since_glance_s > 1.0 and p.glance_rate_per_s > 0
                 and self.rng.random() < p.glance_rate_per_s * self.dt):
             dur = float(np.exp(np.log(p.glance_median_s) + p.glance_sigma * self.rng.normal()))
@@ -207,9 +212,10 @@ class HumanDriver:
         return t1 + (d - d1) / v_cap
 
     def _first_refused(self, i: int, c: JunctionCrossing, cues: Cues, age: float,
-                       s_front: float, v: float) -> float | None:
+                       s_front: float, v: float, committed: bool = False) -> float | None:
         """Arc length of the first conflict point whose gap the driver refuses (None
-        when every gap is accepted)."""
+        when every gap is accepted). Once committed (the driver has decided to go), only
+        a foe that would actually arrive before the ego has cleared makes it abort."""
         t_c = self._critical_gap(c)
         length = self.vehicle.length_m
         refused: float | None = None
@@ -229,7 +235,7 @@ class HumanDriver:
                 t_clear = self._time_to_cover(s_conf - s_front + length + 1.0, v)
                 t_clear0 = self._time_to_cover(s_conf - c.s_stop + length + 1.0, 0.0)
                 # From a standstill at the line this is exactly the HCM critical gap.
-                margin = max(1.0, t_c - t_clear0)
+                margin = 0.0 if committed else max(1.0, t_c - t_clear0)
                 if t_foe >= t_clear + margin:
                     continue
             if refused is None or s_conf < refused:
@@ -298,7 +304,10 @@ class HumanDriver:
                 slow_at, slow_to = c.s_stop, p.yield_approach_speed_mps
             target = c.s_stop if must_stop else math.inf
             if cues is not None and not must_stop:
-                refused = self._first_refused(i, c, cues, age, s_front, v)
+                refused = self._first_refused(i, c, cues, age, s_front, v,
+                                              committed=i in self._going)
+                if refused is None and gap_line < 3.0:
+                    self._going.add(i)  # the gap is taken: go unless it truly closes
                 if refused is not None:
                     # Before the line wait at the line; in the junction, short of the
                     # conflict point (as a left-turner waits in the middle).
@@ -348,7 +357,7 @@ class HumanDriver:
         s, lat, self._seg = path.project(ego.x_m, ego.y_m, self._seg - 2, self._seg + 40)
         self.s_m, self.lateral_m = s, lat
         s_front = s + 0.5 * ego.length_m
-        self._update_glance(s_front)
+        self._update_glance(s_front, ego.speed_mps)
         self._history.append(self._perceive(world, s_front) if self.eyes_on_road
                              else Cues(world.time_s, False))
         if not self.eyes_on_road:

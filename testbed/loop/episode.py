@@ -11,6 +11,7 @@ from __future__ import annotations
 import abc
 import math
 import platform
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -59,6 +60,9 @@ class EpisodeResult:
     ticks: list[TickRecord]
     others_trace: dict[str, list[tuple[float, float]]] = field(default_factory=dict)
     final_world: WorldState | None = None
+    #: wall-clock seconds per stage over the episode's ticks (benchmarks only: never
+    #: part of the summary, which must be bit-identical across runs)
+    timing: dict[str, float] = field(default_factory=dict)
 
 
 def _rngs(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
@@ -100,8 +104,8 @@ def _versions() -> dict[str, str]:
 
 def run_episode(setup: EpisodeSetup, copilot: CoPilot | None = None) -> EpisodeResult:
     """Run one episode to its outcome (goal, collision, off-road or timeout)."""
-    from testbed.sim.base import BACKENDS
     import testbed.sim.sumo  # noqa: F401  (registers the backend)
+    from testbed.sim.base import BACKENDS
 
     scenario = setup.scenario
     copilot = copilot or PassThrough()
@@ -122,15 +126,23 @@ def run_episode(setup: EpisodeSetup, copilot: CoPilot | None = None) -> EpisodeR
     every = max(1, int(round(_TRACE_EVERY_S / scenario.step_s)))
     path = setup.route.path
     seg = 0
+    timing = dict.fromkeys(("reset", "driver", "copilot", "world", "metrics"), 0.0)
+    clock = time.perf_counter
     with world:
+        t0 = clock()
         state = world.reset()
+        timing["reset"] = clock() - t0
         for k in range(n_ticks):
+            t0 = clock()
             inp = driver.act(state)
             eyes_off_ticks += not driver.eyes_on_road
             raw = powertrain(inp, state.ego.speed_mps, vp)
+            t1 = clock()
             control = copilot.correct(state, inp, raw)
+            t2 = clock()
             prev = state.ego
             state = world.step(control)
+            t3 = clock()
             distance += math.hypot(state.ego.x_m - prev.x_m, state.ego.y_m - prev.y_m)
             ttc = _ttc(state)
             min_ttc = min(min_ttc, ttc)
@@ -150,10 +162,18 @@ def run_episode(setup: EpisodeSetup, copilot: CoPilot | None = None) -> EpisodeR
                 outcome = Outcome.OFFROAD
                 break
             s, _, seg = path.project(state.ego.x_m, state.ego.y_m, seg - 2, seg + 40)
-            if s + 0.5 * state.ego.length_m >= setup.route.goal_s:
+            done = s + 0.5 * state.ego.length_m >= setup.route.goal_s
+            t4 = clock()
+            timing["driver"] += t1 - t0
+            timing["copilot"] += t2 - t1
+            timing["world"] += t3 - t2
+            timing["metrics"] += t4 - t3
+            if done:
                 outcome = Outcome.GOAL
                 break
         warmup = world.warmup_s if hasattr(world, "warmup_s") else 0.0
+    timing.update(getattr(world, "timing", {}))
+    timing["ticks"] = float(len(ticks))
     duration = ticks[-1].time_s if ticks else 0.0
     collision = outcome == Outcome.COLLISION
     summary: dict[str, object] = {
@@ -179,4 +199,4 @@ def run_episode(setup: EpisodeSetup, copilot: CoPilot | None = None) -> EpisodeR
         "eyes_off_road_s": round(eyes_off_ticks * scenario.step_s, 3),
         "versions": _versions(),
     }
-    return EpisodeResult(summary, ticks, others_trace, state)
+    return EpisodeResult(summary, ticks, others_trace, state, timing)

@@ -19,13 +19,13 @@ import matplotlib
 
 matplotlib.use("Agg")
 
-import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib.collections import LineCollection  # noqa: E402
-from matplotlib.patches import Polygon as PatchPolygon  # noqa: E402
+import matplotlib.pyplot as plt
+from matplotlib.collections import LineCollection
+from matplotlib.patches import Polygon as PatchPolygon
 
-from testbed.loop.episode import EpisodeResult  # noqa: E402
-from testbed.loop.setup import EpisodeSetup  # noqa: E402
-from testbed.sim.geometry import box_corners  # noqa: E402
+from testbed.loop.episode import EpisodeResult
+from testbed.loop.setup import EpisodeSetup
+from testbed.sim.geometry import box_corners
 
 TRACE_COLUMNS = ("time_s", "x_m", "y_m", "heading_rad", "speed_mps", "yaw_rate_radps",
                  "accel_long_mps2", "accel_lat_mps2", "road_wheel_angle_rad",

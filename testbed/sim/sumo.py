@@ -14,8 +14,11 @@ under speed mode 0: SUMO's traffic sees and reacts to it, while its motion is ou
 
 from __future__ import annotations
 
+import bisect
+import contextlib
 import math
 import tempfile
+import time
 from pathlib import Path
 
 import libsumo
@@ -28,7 +31,7 @@ from testbed.datatypes import (
     TrafficSignal,
     WorldState,
 )
-from testbed.errors import InputError, SimulationAlreadyRunning, SimulationError
+from testbed.errors import SimulationAlreadyRunning, SimulationError
 from testbed.scenario import Scenario
 from testbed.sim.base import BACKENDS, World
 from testbed.sim.dynamics import DEFAULT_VEHICLE, VehicleParams, step_bicycle
@@ -71,15 +74,19 @@ class SumoWorld(World):
         src = scenario.source or "<scenario>"
         validate_net_file(network.net_file, src)
         # Validated now, so a bad flow fails before anything runs.
-        self._flows = background_flows(scenario, network, net)  # type: ignore[arg-type]
+        self._flows = background_flows(scenario, network, net)
         self._tmp: tempfile.TemporaryDirectory[str] | None = None
         self._ego: EgoState | None = None
         self._time = 0.0
         self._types: dict[str, tuple[float, float, str]] = {}
         self._tls: tuple[str, ...] = ()
         self._running = False
+        self._seg = 0
+        self._lane_starts = [route.lane_start_s[lane] for lane in route.lanes]
         self.warmup_s = 0.0
         self.sumo_collisions: list[str] = []
+        #: wall seconds spent in SUMO's step and in reading its state (benchmarks)
+        self.timing = {"sumo_step": 0.0, "sumo_read": 0.0}
 
     @property
     def ego(self) -> EgoState:
@@ -123,10 +130,9 @@ class SumoWorld(World):
 
     def _close_sumo(self) -> None:
         global _active
-        try:
+        # libsumo raises when nothing is loaded; our close is idempotent.
+        with contextlib.suppress(Exception):
             libsumo.close()
-        except Exception:  # libsumo raises when nothing is loaded; close is idempotent
-            pass
         if _active is self:
             _active = None
         self._running = False
@@ -186,6 +192,28 @@ class SumoWorld(World):
         fx = e.x_m + half * math.cos(e.heading_rad)
         fy = e.y_m + half * math.sin(e.heading_rad)
         angle = (90.0 - math.degrees(e.heading_rad)) % 360.0
+        # On the route, place the front on our route's lane by lane position: where
+        # two internal lanes join the same edges (inner and outer roundabout exits),
+        # moveToXY's nearest-lane mapping can pick the other one, and SUMO's followers
+        # would then not see the ego in front of them.
+        s, lateral, self._seg = self.route.path.project(fx, fy, self._seg - 2, self._seg + 40)
+        if abs(lateral) < 1.5:
+            i = max(0, bisect.bisect_right(self._lane_starts, s) - 1)
+            lane = self.route.lanes[i]
+            pos = (s - self._lane_starts[i]) / self.route.lane_scale[lane]
+            if (lane.startswith(":") and i > 0 and not self.route.lanes[i - 1].startswith(":")
+                    and s - e.length_m < self._lane_starts[i]):
+                # Front in the junction, rear still on the approach: SUMO's followers
+                # only see a leader on their own lane, so keep the ego there until its
+                # rear has left (their gap is measured to our rear, which is right).
+                lane = self.route.lanes[i - 1]
+                pos = libsumo.lane.getLength(lane) - 0.01
+            try:
+                libsumo.vehicle.moveTo(EGO_ID, lane, pos)
+                libsumo.vehicle.setSpeed(EGO_ID, e.speed_mps)
+                return
+            except libsumo.TraCIException:
+                pass
         try:
             libsumo.vehicle.moveToXY(EGO_ID, "", -1, fx, fy, angle, 1)
         except libsumo.TraCIException:
@@ -198,13 +226,18 @@ class SumoWorld(World):
             raise SimulationError("step() on a world that is not running")
         self._ego = step_bicycle(self.ego, control, self._dt, self.vehicle)
         self._push_ego()
+        t0 = time.perf_counter()
         try:
             libsumo.simulationStep()
         except libsumo.FatalTraCIError as exc:
             self._close_sumo()
             raise SimulationError(f"SUMO failed at t={self._time:.1f} s: {exc}") from None
+        t1 = time.perf_counter()
         self._time = round(self._time + self._dt, 9)
-        return self._observe()
+        state = self._observe()
+        self.timing["sumo_step"] += t1 - t0
+        self.timing["sumo_read"] += time.perf_counter() - t1
+        return state
 
     def _observe(self) -> WorldState:
         veh = libsumo.vehicle
@@ -252,43 +285,40 @@ class SumoWorld(World):
         return WorldState(self._time, self.ego, others, sig, ego_lane)
 
 
-def raw_step_benchmark(net_file: Path, route_file: Path, steps: int, seed: int = 0
-                       ) -> tuple[float, float]:
-    """Reference figure: plain libsumo stepping plus reading every vehicle with getters.
-
-    Returns (step seconds per tick, read seconds per tick).
+def raw_reference(world: SumoWorld, ticks: int) -> dict[str, float]:
+    """Reference figure for benchmarks: the same network, traffic and warm-up as
+    ``world``, stepped by plain libsumo with every vehicle's state read by getters
+    (measured faster than subscriptions here), without ego, driver or our checks.
     """
-    import time
-
-    if _active is not None:
-        raise SimulationAlreadyRunning("a SUMO simulation is already running")
-    libsumo.start(["sumo", "-n", str(net_file), "-r", str(route_file), "--seed", str(seed),
-                   "--step-length", "0.1", "--no-step-log", "true", "--no-warnings", "true",
-                   "--time-to-teleport", "-1", "--collision.check-junctions", "true",
-                   "--collision.action", "warn"])
+    world._start_sumo()
     try:
-        t_step = t_read = 0.0
+        for _ in range(int(round(world.warmup_s / world._dt))):
+            libsumo.simulationStep()
         veh = libsumo.vehicle
-        for _ in range(steps):
+        t_step = t_read = 0.0
+        count = 0
+        for _ in range(ticks):
             t0 = time.perf_counter()
             libsumo.simulationStep()
             t1 = time.perf_counter()
-            for vid in veh.getIDList():
+            ids = veh.getIDList()
+            for vid in ids:
                 veh.getPosition(vid)
                 veh.getAngle(vid)
                 veh.getSpeed(vid)
                 veh.getAcceleration(vid)
+                veh.getSignals(vid)
                 veh.getLaneID(vid)
                 veh.getLanePosition(vid)
-                veh.getSignals(vid)
-            t2 = time.perf_counter()
             t_step += t1 - t0
-            t_read += t2 - t1
-        return t_step / steps, t_read / steps
+            t_read += time.perf_counter() - t1
+            count += len(ids)
+        return {"step_ms": 1e3 * t_step / ticks, "read_ms": 1e3 * t_read / ticks,
+                "road_users": count / ticks}
     finally:
-        libsumo.close()
+        world.close()
 
 
 BACKENDS.register("sumo", SumoWorld)
 
-__all__ = ["EGO_ID", "InputError", "SumoWorld", "raw_step_benchmark"]
+__all__ = ["EGO_ID", "SumoWorld", "raw_reference"]

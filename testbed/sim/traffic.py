@@ -101,14 +101,15 @@ def write_route_file(path: Path, scenario: Scenario, flows: list[Flow], ego_edge
     total = sum(mix.values())
     for kind in sorted(mix):
         if mix[kind] > 0:
-            ET.SubElement(dist, "vType", id=kind, probability=f"{mix[kind] / total:.6f}",
-                          **VTYPES[kind])
+            ET.SubElement(dist, "vType", attrib={
+                "id": kind, "probability": f"{mix[kind] / total:.6f}", **VTYPES[kind]})
     ET.SubElement(root, "route", id="ego_route", edges=" ".join(ego_edges))
     for i, f in enumerate(flows):
-        ET.SubElement(root, "flow", id=f"bg{i}", type=BACKGROUND_TYPE, begin="0",
-                      end=f"{end_s:.1f}", period=f"exp({f.vehs_per_hour / 3600.0:.8f})",
-                      departLane="best", departSpeed="max", departPos="base",
-                      **{"from": f.entry_edge, "to": f.exit_edge})
+        ET.SubElement(root, "flow", attrib={
+            "id": f"bg{i}", "type": BACKGROUND_TYPE, "begin": "0", "end": f"{end_s:.1f}",
+            "period": f"exp({f.vehs_per_hour / 3600.0:.8f})", "departLane": "best",
+            "departSpeed": "max", "departPos": "base", "from": f.entry_edge,
+            "to": f.exit_edge})
     ET.indent(root)
     tmp = path.with_suffix(".tmp")
     ET.ElementTree(root).write(tmp, encoding="utf-8", xml_declaration=True)

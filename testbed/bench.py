@@ -1,0 +1,117 @@
+"""``testbed bench``: closed-loop speed against raw libsumo, measured in one run.
+
+Each measurement runs in its own process (libsumo: one simulation per process) and on
+one core at a time. The reference is plain libsumo stepping the same network, traffic
+and warm-up, reading every road user's state with getters; our overhead is reported as
+the ratio of the closed-loop tick to that reference tick.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import platform
+import statistics
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from testbed.scenario import LIBRARY_DIR, load_scenario
+
+BENCH_DIR = LIBRARY_DIR.parent / "bench"
+CONFIGS = {"20": BENCH_DIR / "light_20.yaml", "100": BENCH_DIR / "dense_100.yaml"}
+
+
+def _closed_loop(args: tuple[str, int, float]) -> dict[str, Any]:
+    from testbed.loop.episode import run_episode
+    from testbed.loop.setup import prepare
+
+    path, seed, duration = args
+    scenario = replace(load_scenario(path), duration_s=duration)
+    result = run_episode(prepare(scenario, seed=seed))
+    t = result.timing
+    ticks = t["ticks"]
+    loop_s = t["driver"] + t["copilot"] + t["world"] + t["metrics"]
+    n_users = float(np.mean([r.n_others for r in result.ticks]))
+    return {
+        "ticks": ticks, "road_users": n_users,
+        "tick_ms": 1e3 * loop_s / ticks,
+        "stage_ms": {k: 1e3 * t[k] / ticks for k in
+                     ("driver", "world", "sumo_step", "sumo_read", "metrics")},
+        "real_time_factor": ticks * scenario.step_s / loop_s,
+    }
+
+
+def _raw(args: tuple[str, int, int]) -> dict[str, Any]:
+    from testbed.loop.setup import prepare
+    from testbed.sim.sumo import SumoWorld, raw_reference
+
+    path, seed, ticks = args
+    setup = prepare(path, seed=seed)
+    world = SumoWorld(setup.scenario, setup.network, setup.route, setup.net, seed,
+                      np.random.default_rng(np.random.SeedSequence(seed).spawn(2)[0]))
+    ref = raw_reference(world, ticks)
+    ref["real_time_factor"] = setup.scenario.step_s / ((ref["step_ms"] + ref["read_ms"]) / 1e3)
+    return ref
+
+
+def _in_child(fn: Any, arg: Any) -> Any:
+    ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+    with ctx.Pool(1, maxtasksperchild=1) as pool:
+        return pool.apply(fn, (arg,))
+
+
+def run_bench(out: Path, quick: bool = False) -> dict[str, Any]:
+    """Measure and write the JSON report (and a markdown table beside it)."""
+    seeds = [0] if quick else [0, 1, 2]
+    duration = 10.0 if quick else 60.0
+    result: dict[str, Any] = {
+        "machine": {"cpu": platform.processor() or platform.machine(),
+                    "cores": os.cpu_count(), "python": platform.python_version(),
+                    "platform": platform.platform()},
+        "real_time_factor": {}, "tick_ms": {}, "reference": {}, "ratio_to_raw": {},
+        "road_users": {},
+    }
+    from importlib.metadata import version
+
+    result["machine"]["sumo"] = version("eclipse-sumo")
+    result["machine"]["numpy"] = np.__version__
+    for n, path in CONFIGS.items():
+        loops = [_in_child(_closed_loop, (str(path), s, duration)) for s in seeds]
+        ticks = int(min(r["ticks"] for r in loops))
+        raws = [_in_child(_raw, (str(path), s, ticks)) for s in seeds]
+        name = f"sumo-driver-only-nocameras-{n}"
+        tick = statistics.median(r["tick_ms"] for r in loops)
+        raw_tick = statistics.median(r["step_ms"] + r["read_ms"] for r in raws)
+        result["real_time_factor"][name] = statistics.median(
+            r["real_time_factor"] for r in loops)
+        result["tick_ms"][name] = {
+            "total": tick,
+            **{k: statistics.median(r["stage_ms"][k] for r in loops)
+               for k in loops[0]["stage_ms"]}}
+        result["road_users"][name] = statistics.median(r["road_users"] for r in loops)
+        result["reference"][f"raw-libsumo-{n}"] = {
+            "step_ms": statistics.median(r["step_ms"] for r in raws),
+            "read_ms": statistics.median(r["read_ms"] for r in raws),
+            "road_users": statistics.median(r["road_users"] for r in raws),
+            "real_time_factor": statistics.median(r["real_time_factor"] for r in raws)}
+        result["ratio_to_raw"][name] = tick / raw_tick
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(".tmp")
+    tmp.write_text(json.dumps(result, indent=2) + "\n")
+    tmp.replace(out)
+    lines = ["| configuration | road users | real-time factor | tick [ms] | raw libsumo tick "
+             "[ms] | ratio |", "|---|---|---|---|---|---|"]
+    for name, rtf in result["real_time_factor"].items():
+        n = name.rsplit("-", 1)[1]
+        ref = result["reference"][f"raw-libsumo-{n}"]
+        lines.append(f"| {name} | {result['road_users'][name]:.0f} | {rtf:.0f}x | "
+                     f"{result['tick_ms'][name]['total']:.3f} | "
+                     f"{ref['step_ms'] + ref['read_ms']:.3f} | "
+                     f"{result['ratio_to_raw'][name]:.2f} |")
+    out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return result
