@@ -29,7 +29,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise InputError("--out", "", f"{out} exists and is not a directory")
-    setup = prepare(Path(args.scenario), seed=args.seed, mode=Mode(args.mode),
+    setup = prepare(Path(args.scenario), seed=args.seed,
+                    mode=Mode(args.mode) if args.mode else None,
                     backend=Backend(args.backend) if args.backend else None)
     result = run_episode(setup)
     write_outputs(setup, result, out)
@@ -68,7 +69,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("scenario", help="scenario YAML file")
     run.add_argument("--seed", type=int, default=None, help="episode seed (default: the "
                                                              "scenario's)")
-    run.add_argument("--mode", choices=[m.value for m in Mode], default=Mode.DRIVER_ONLY.value)
+    run.add_argument("--mode", choices=[m.value for m in Mode], default=None,
+                     help="default: the scenario's assistance.mode")
     run.add_argument("--backend", choices=[b.value for b in Backend], default=None)
     run.add_argument("--out", required=True, help="output directory")
     run.set_defaults(func=_cmd_run)

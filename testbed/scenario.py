@@ -60,12 +60,12 @@ class FaultKind(enum.StrEnum):
 
 def _positive(name: str, value: float) -> None:
     if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"{name} must be a positive number, got {value}")
+        raise ValueError(f"{name}: must be a positive number, got {value}")
 
 
 def _non_negative(name: str, value: float) -> None:
     if not (math.isfinite(value) and value >= 0):
-        raise ValueError(f"{name} must be >= 0, got {value}")
+        raise ValueError(f"{name}: must be >= 0, got {value}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -188,10 +188,11 @@ class TrafficConfig:
             raise ValueError(f"vehicle_mix: unknown kind(s) {unknown}; known: {VEHICLE_KINDS}")
         if any(not (math.isfinite(v) and v >= 0) for v in self.vehicle_mix.values()) or \
                 sum(self.vehicle_mix.values()) <= 0:
-            raise ValueError("vehicle_mix shares must be >= 0 and not all zero")
+            raise ValueError("vehicle_mix: shares must be >= 0 and not all zero")
         lo, hi = self.warmup_s
-        if not (0 <= lo <= hi):
-            raise ValueError(f"warmup_s must be [low, high] with 0 <= low <= high, got {lo, hi}")
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo <= hi <= 3600):
+            raise ValueError(f"warmup_s: must be [low, high] with 0 <= low <= high <= 3600,"
+                             f" got {[lo, hi]}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -273,9 +274,9 @@ class Scenario:
     def __post_init__(self) -> None:
         _positive("duration_s", self.duration_s)
         if not (0.01 <= self.step_s <= 0.5):
-            raise ValueError(f"step_s must be in [0.01, 0.5], got {self.step_s}")
+            raise ValueError(f"step_s: must be in [0.01, 0.5], got {self.step_s}")
         if self.seed < 0:
-            raise ValueError(f"seed must be >= 0, got {self.seed}")
+            raise ValueError(f"seed: must be >= 0, got {self.seed}")
 
     @property
     def base_dir(self) -> Path:
@@ -323,12 +324,40 @@ def scenario_from_mapping(raw: Any, source: str | Path = "<scenario>") -> Scenar
             msg = "required key is missing"
         elif msg.startswith("Value error, "):
             msg = msg.removeprefix("Value error, ")
+            # Checks in __post_init__ say "field: what is wrong": name the leaf field.
+            head, sep, rest = msg.partition(": ")
+            if sep and head.isidentifier():
+                loc = f"{loc}.{head}" if loc else head
+                msg = rest
         elif "input" in err and err["type"] not in ("missing",):
             msg = f"{msg} (got {err['input']!r})"
         raise InputError(source, loc, msg) from None
-    except (TypeError, ValueError) as exc:  # json.dumps of odd YAML values (dates, sets)
-        raise InputError(source, "", f"unsupported YAML value: {exc}") from None
+    except (TypeError, ValueError):  # json.dumps of odd YAML values (dates, sets)
+        where, value = _first_unsupported(raw, "")
+        raise InputError(source, where, f"unsupported value {value!r} "
+                                        f"({type(value).__name__}); quote it") from None
     return scenario
+
+
+def _first_unsupported(value: Any, where: str) -> tuple[str, Any]:
+    """Path and value of the first thing in parsed YAML that JSON cannot hold."""
+    if isinstance(value, dict):
+        for k, v in value.items():
+            if not isinstance(k, str):
+                return f"{where}.{k}" if where else str(k), k
+            found = _first_unsupported(v, f"{where}.{k}" if where else k)
+            if found[0] != "" or found[1] is not None:
+                return found
+        return "", None
+    if isinstance(value, list):
+        for i, v in enumerate(value):
+            found = _first_unsupported(v, f"{where}[{i}]")
+            if found[0] != "" or found[1] is not None:
+                return found
+        return "", None
+    if value is None or isinstance(value, str | int | float | bool):
+        return "", None
+    return where, value
 
 
 def load_scenario(path: str | Path) -> Scenario:

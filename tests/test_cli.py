@@ -214,9 +214,6 @@ def test_mode_or_backend_not_available_yet(tmp_path: Path, capsys: pytest.Captur
 
 
 @pytest.mark.usefixtures("in_process")
-@pytest.mark.xfail(strict=True, reason="cli.py gives --mode a default of 'driver-only' and "
-                   "always passes it to prepare(), so the scenario's assistance.mode is "
-                   "ignored: a file asking for 'assisted' silently runs driver-only")
 def test_mode_from_scenario_file_applies_without_flag(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     path = write(tmp_path, BASE + "assistance: {mode: assisted}\n")
@@ -228,8 +225,6 @@ def test_mode_from_scenario_file_applies_without_flag(
 
 
 @pytest.mark.usefixtures("in_process")
-@pytest.mark.xfail(strict=True, reason="prepare() formats the enum with !r: the message "
-                   "reads \"mode <Mode.ASSISTED: 'assisted'> is not available yet\"")
 def test_mode_message_shows_the_plain_value(tmp_path: Path,
                                             capsys: pytest.CaptureFixture[str]) -> None:
     _, _, err = run_main(capsys, ["run", str(LIBRARY_SCENARIO), "--mode", "assisted",
@@ -275,9 +270,6 @@ def test_missing_network_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]
 
 
 @pytest.mark.usefixtures("in_process")
-@pytest.mark.xfail(strict=True, reason="prepare() calls user_network(path) without the "
-                   "scenario as source, so the message names only the .net.xml, neither "
-                   "the scenario file nor the field network.file")
 def test_missing_network_file_names_scenario_and_field(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     path = write(tmp_path, "name: t\nnetwork: {file: nope.net.xml}\n"
@@ -287,9 +279,6 @@ def test_missing_network_file_names_scenario_and_field(
 
 
 @pytest.mark.usefixtures("in_process")
-@pytest.mark.xfail(strict=True, reason="an unknown network.library is reported against "
-                   "scenarios/networks (the library folder), not the scenario file and "
-                   "the field network.library")
 def test_unknown_library_network_names_scenario_and_field(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     path = write(tmp_path, "name: t\nnetwork: {library: atlantis}\n"

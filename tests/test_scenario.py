@@ -277,19 +277,13 @@ def test_scenario_is_frozen(tmp_path: Path) -> None:
         sc.duration_s = 5.0  # type: ignore[misc]
 
 
-# -- known defects (strict xfail: they start failing once fixed, so drop the mark then) ----
+# -- regressions of defects found and fixed ----
 
-@pytest.mark.xfail(strict=True, reason="TrafficConfig.__post_init__ checks 0 <= low <= high "
-                   "but not finiteness: warmup_s [0, .inf] loads, then SumoWorld crashes "
-                   "with OverflowError in rng.uniform (CLI exit 1 with a traceback)")
 def test_infinite_warmup_is_rejected(tmp_path: Path) -> None:
     path = write(tmp_path, BASE + "traffic: {warmup_s: [0, .inf]}\n")
     assert_names(load_error(path), path, "warmup_s")
 
 
-@pytest.mark.xfail(strict=True, reason="errors from __post_init__ checks carry the parent "
-                   "path in InputError.field ('' at the top level, 'traffic' for "
-                   "traffic.density); the leaf name is only inside the message text")
 @pytest.mark.parametrize(("text", "field"), [
     (BASE + "duration_s: -5\n", "duration_s"),
     (BASE + "traffic: {density: -1}\n", "traffic.density"),
@@ -299,8 +293,6 @@ def test_value_error_field_attribute_is_the_dotted_path(tmp_path: Path, text: st
     assert load_error(write(tmp_path, text)).field == field
 
 
-@pytest.mark.xfail(strict=True, reason="a YAML value JSON cannot encode (a date, a set) is "
-                   "reported as 'unsupported YAML value' with no field")
 def test_unsupported_yaml_value_names_the_field(tmp_path: Path) -> None:
     path = write(tmp_path, BASE + "description: 2024-05-01\n")
     assert_names(load_error(path), path, "description")

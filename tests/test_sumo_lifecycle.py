@@ -202,11 +202,8 @@ def test_temp_folder_removed_on_close_and_on_failed_start(cache_dir: Path,
     """, cache_dir, tmp_path))
 
 
-# -- known defects (strict xfail: they start failing once fixed, so drop the mark then) ----
+# -- regressions of defects found and fixed ----
 
-@pytest.mark.xfail(strict=True, reason="SumoWorld.close() calls libsumo.close() even on a "
-                   "world that never started: closing a world whose start was refused "
-                   "(SimulationAlreadyRunning) tears down the other, running simulation")
 def test_closing_a_refused_world_leaves_the_running_one_alone(cache_dir: Path,
                                                                tmp_path: Path) -> None:
     assert_ok(run_script("""
@@ -220,9 +217,6 @@ def test_closing_a_refused_world_leaves_the_running_one_alone(cache_dir: Path,
     """, cache_dir, tmp_path))
 
 
-@pytest.mark.xfail(strict=True, reason="run_episode() enters 'with world:', so the refused "
-                   "start's __exit__ -> close() -> libsumo.close() kills the simulation "
-                   "already running in the process")
 def test_run_episode_refused_while_a_world_runs(cache_dir: Path, tmp_path: Path) -> None:
     assert_ok(run_script("""
         from testbed.loop.episode import run_episode
@@ -235,10 +229,6 @@ def test_run_episode_refused_while_a_world_runs(cache_dir: Path, tmp_path: Path)
     """, cache_dir, tmp_path))
 
 
-@pytest.mark.xfail(strict=True, reason="_start_sumo reads errors.log after _close_sumo() "
-                   "has deleted the temp folder, so SUMO's reason never reaches the "
-                   "SimulationError (the log is also still empty at that point: SUMO "
-                   "prints the reason on the process's stderr)")
 def test_failed_start_message_carries_sumo_reason(cache_dir: Path, tmp_path: Path) -> None:
     assert_ok(run_script("""
         real_start = libsumo.start

@@ -27,7 +27,7 @@ from testbed.sim.dynamics import DEFAULT_VEHICLE, VehicleParams, pedals_for
 from testbed.sim.route import EgoRoute, JunctionCrossing, blinker_directions
 
 _LOOK_AHEAD_M = 80.0
-_BLOCKER_RANGE_M = 30.0
+_BLOCKER_RANGE_M = 60.0
 
 
 @dataclass(slots=True)
@@ -70,6 +70,7 @@ class HumanDriver:
         self._stopped_at: set[int] = set()
         self._amber: dict[int, bool] = {}
         self._going: set[int] = set()
+        self._overlooked: dict[str, bool] = {}
         self.s_m = 0.0
         self.lateral_m = 0.0
         self.eyes_on_road = True
@@ -101,7 +102,7 @@ class HumanDriver:
                 on_path.add(j)
             for i, c in upcoming:
                 entries = c.foe_lanes.get(lane)
-                if not entries:
+                if not entries or self._overlooks(others.ids[j]):
                     continue
                 dirs = blinker_directions(int(others.signals[j]))
                 for fe in entries:
@@ -118,6 +119,16 @@ class HumanDriver:
                          float(others.accel_mps2[j]), fe.ego_yields))
         self._blockers(world, s_front, on_path, cues)
         return cues
+
+    def _overlooks(self, user_id: str) -> bool:
+        """Whether this crossing road user goes unseen during the current look."""
+        if self.p.overlook_prob <= 0.0:
+            return False
+        missed = self._overlooked.get(user_id)
+        if missed is None:
+            missed = bool(self.rng.random() < self.p.overlook_prob)
+            self._overlooked[user_id] = missed
+        return missed
 
     def _blockers(self, world: WorldState, s_front: float, on_path: set[int], cues: Cues
                   ) -> None:
@@ -142,15 +153,28 @@ class HumanDriver:
                 cues.leader_v = max(0.0, float(others.speed_mps[j] * math.cos(h_rel)))
 
     def _delayed(self, now: float) -> tuple[Cues | None, float]:
+        """The cues the driver acts on, and for how long they project them forward.
+
+        Drivers anticipate how the scene moves over their own reaction time, but the
+        picture they had when they looked away is taken as it was when they look back:
+        time spent with eyes off the road is not projected, until fresh cues arrive one
+        reaction time later. (A modelling choice: situation awareness is not refreshed
+        during a glance; no published figure sets how much of it is kept.)
+        """
         chosen = None
+        off_ticks = 0  # ticks with eyes off the road since the chosen cues were seen
+        pending_off = 0
         for c in reversed(self._history):
             if c.eyes_on_road:
                 chosen = c
+                off_ticks = pending_off
                 if now - c.time_s >= self.p.reaction_time_s - 1e-9:
                     break
+            else:
+                pending_off += 1
         if chosen is None:
             return None, 0.0
-        return chosen, now - chosen.time_s
+        return chosen, max(0.0, now - chosen.time_s - off_ticks * self.dt)
 
     # -- attention -------------------------------------------------------------------
     def _update_glance(self, s_front: float, speed: float = 0.0) -> None:
@@ -160,13 +184,15 @@ class HumanDriver:
             if self._glance_left_s <= 0:
                 self.eyes_on_road = True
                 self._since_glance_s = 0.0
+                self._overlooked.clear()  # a new look at the scene
             return
         self._since_glance_s += self.dt
         # Drivers do not look away in a junction or within a few seconds of reaching
         # one; they do while standing at it on the brake (a phone at a stop line).
         stopped = speed < 0.3 and self._held.brake > 0.0
         in_junction = not stopped and any(
-            c.s_stop - max(5.0, 3.0 * speed) < s_front < c.s_exit for c in self.route.crossings)
+            c.s_stop - max(2.0, p.glance_free_lead_s * speed) < s_front < c.s_exit
+            for c in self.route.crossings)
         if (not in_junction and self._since_glance_s > 1.0 and p.glance_rate_per_s > 0
                 and self.rng.random() < p.glance_rate_per_s * self.dt):
             dur = float(np.exp(np.log(p.glance_median_s) + p.glance_sigma * self.rng.normal()))

@@ -26,6 +26,13 @@ class DriverParams:
             single glances <= 2 s acceptable; glances before crashes were frequently
             > 1.7 s (Liang, Lee, Horrey 2014, 100-Car study).
         glance_max_s: cap on one glance.
+        overlook_prob: chance that a driver looking at the road overlooks a given
+            crossing road user until their next glance away and back (looked-but-
+            failed-to-see errors, a leading factor in junction crashes: Herslund and
+            Jorgensen 2003, Brown 2005; the probability is our modelling choice).
+        glance_free_lead_s: no glance starts this long before reaching a junction
+            (drivers regulate their distraction by the traffic situation; distracted
+            ones do so less).
     Longitudinal (IDM, Treiber and Kesting):
         speed_factor: desired speed as a share of the speed limit.
         time_headway_s: desired time gap ~1.0-1.5 s.
@@ -54,6 +61,8 @@ class DriverParams:
     glance_median_s: float = 0.8
     glance_sigma: float = 0.3
     glance_max_s: float = 1.5
+    glance_free_lead_s: float = 3.0
+    overlook_prob: float = 0.0
     speed_factor: float = 1.0
     time_headway_s: float = 1.5
     min_gap_m: float = 2.0
@@ -87,6 +96,8 @@ class DriverParams:
                 raise ValueError(f"{name} must be > 0")
         if self.speed_factor > 2.0:
             raise ValueError("speed_factor must be <= 2")
+        if self.overlook_prob > 1.0:
+            raise ValueError("overlook_prob must be <= 1")
 
     def with_overrides(self, overrides: dict[str, float], where: str = "driver.params"
                        ) -> DriverParams:
@@ -104,10 +115,13 @@ ATTENTIVE = DriverParams()
 
 #: Eyes-off-road glances with a heavy tail beyond 2 s (Liang et al. 2014): median 1.6 s,
 #: sigma 0.45 gives ~30% of glances over 2 s; reaction at the surprise end (1.5 s, Green
-#: 2000); harder, later braking when the hazard is finally seen.
+#: 2000); later, harder braking: the IDM comfortable deceleration is the 3.4 m/s^2 most
+#: drivers choose for a hazard (AASHTO) instead of 2.0.
 DISTRACTED = dataclasses.replace(
-    ATTENTIVE, reaction_time_s=1.5, glance_rate_per_s=0.15, glance_median_s=1.6,
-    glance_sigma=0.45, glance_max_s=4.0, stop_decel_mps2=4.5, amber_stop_decel_mps2=3.0)
+    ATTENTIVE, reaction_time_s=1.5, glance_rate_per_s=0.2, glance_median_s=1.6,
+    glance_sigma=0.45, glance_max_s=4.0, glance_free_lead_s=0.5, overlook_prob=0.15,
+    comfort_decel_mps2=3.4,
+    stop_decel_mps2=4.5, amber_stop_decel_mps2=3.0)
 
 #: Accepts gaps well below the critical gap, runs late ambers, short time gap, harder
 #: braking, a little over the limit.

@@ -15,8 +15,15 @@ import sumolib
 from testbed.drivers import PROFILES, DriverParams
 from testbed.errors import InputError
 from testbed.scenario import Backend, Mode, Scenario, load_scenario
-from testbed.sim.network import BuiltNetwork, build_library_network, user_network
+from testbed.sim.network import (
+    BuiltNetwork,
+    build_library_network,
+    library_names,
+    user_network,
+    validate_net_file,
+)
 from testbed.sim.route import EgoRoute, build_route, edge_manoeuvre, load_net
+from testbed.sim.traffic import background_flows
 
 
 @dataclass(frozen=True)
@@ -81,11 +88,11 @@ def prepare(scenario: Scenario | str | Path, *, seed: int | None = None,
         scenario = replace(scenario, backend=backend)
     src = scenario.source or "<scenario>"
     if scenario.backend != Backend.SUMO:
-        raise InputError(src, "backend", f"backend {scenario.backend!r} is not available yet; "
-                                         "use 'sumo'")
+        raise InputError(src, "backend", f"backend '{scenario.backend}' is not available yet;"
+                                         " use 'sumo'")
     mode = mode or scenario.assistance.mode
     if mode != Mode.DRIVER_ONLY:
-        raise InputError(src, "mode", f"mode {mode!r} is not available yet; use 'driver-only'")
+        raise InputError(src, "mode", f"mode '{mode}' is not available yet; use 'driver-only'")
     if seed is not None and seed < 0:
         raise InputError("--seed", "", f"must be >= 0, got {seed}")
     try:
@@ -99,11 +106,16 @@ def prepare(scenario: Scenario | str | Path, *, seed: int | None = None,
     except ValueError as exc:
         raise InputError(src, "driver.params", str(exc)) from None
     if scenario.network.library is not None:
+        if scenario.network.library not in library_names():
+            raise InputError(src, "network.library",
+                             f"no such library network {scenario.network.library!r} (known: "
+                             f"{', '.join(library_names())})")
         network = build_library_network(scenario.network.library, scenario.signals,
                                         cache_dir=cache_dir)
     else:
         path = scenario.network_file()
         assert path is not None
+        validate_net_file(path, src)  # names the scenario and network.file
         network = user_network(path)
     net = load_net(network.net_file)
     entry, exit_edge = _ego_edges(scenario, network, net)
@@ -115,5 +127,6 @@ def prepare(scenario: Scenario | str | Path, *, seed: int | None = None,
         raise InputError(src, "ego.depart_pos_m",
                          f"must be at least 5 m before the stop line at "
                          f"{route.crossings[0].s_stop:.1f} m")
+    background_flows(scenario, network, net)  # every flow checked before anything runs
     return EpisodeSetup(scenario, scenario.seed if seed is None else seed, mode, network,
                         net, route, params)

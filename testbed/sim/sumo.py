@@ -17,8 +17,11 @@ from __future__ import annotations
 import bisect
 import contextlib
 import math
+import os
+import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import libsumo
@@ -119,21 +122,24 @@ class SumoWorld(World):
         ]
         _active = self
         try:
-            libsumo.start(args)
+            with _captured_stderr(tmp / "stderr.log"):
+                libsumo.start(args)
         except Exception as exc:
+            detail = " ".join(
+                f.read_text(errors="replace").strip() for f in
+                (tmp / "errors.log", tmp / "stderr.log") if f.exists()).strip()
             self._close_sumo()
-            log = (tmp / "errors.log")
-            detail = log.read_text(errors="replace").strip() if log.exists() else ""
-            raise SimulationError(f"SUMO failed to start: {exc}. {detail}".strip()) from None
+            raise SimulationError(f"SUMO failed to start: {exc} {detail}".strip()) from None
         self._running = True
         self._tls = tuple(libsumo.trafficlight.getIDList())
 
     def _close_sumo(self) -> None:
         global _active
-        # libsumo raises when nothing is loaded; our close is idempotent.
-        with contextlib.suppress(Exception):
-            libsumo.close()
         if _active is self:
+            # libsumo raises when nothing is loaded; our close is idempotent. A world
+            # whose start was refused owns nothing and must not close the running one.
+            with contextlib.suppress(Exception):
+                libsumo.close()
             _active = None
         self._running = False
         if self._tmp is not None:
@@ -154,6 +160,7 @@ class SumoWorld(World):
             raise
 
     def _place_ego(self) -> WorldState:
+        self._seg = 0
         n_warm = int(round(self.warmup_s / self._dt))
         for _ in range(n_warm):
             libsumo.simulationStep()
@@ -283,6 +290,21 @@ class SumoWorld(World):
                     for t in self._tls)
         ego_lane = veh.getLaneID(EGO_ID) if EGO_ID in veh.getIDList() else ""
         return WorldState(self._time, self.ego, others, sig, ego_lane)
+
+
+@contextlib.contextmanager
+def _captured_stderr(path: Path) -> Iterator[None]:
+    """Send the process's stderr (file descriptor 2) to ``path`` for a while: libsumo
+    reports why a start failed only there, not in the exception."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with path.open("wb") as fh:
+        os.dup2(fh.fileno(), 2)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
 
 
 def raw_reference(world: SumoWorld, ticks: int) -> dict[str, float]:
