@@ -23,7 +23,9 @@ FloatArray = npt.NDArray[np.float64]
 
 
 def _frozen_array(values: object, shape_tail: tuple[int, ...], name: str) -> FloatArray:
-    arr = np.array(values, dtype=np.float64)
+    # No copy when handed a float64 array: it is frozen in place (the hot path builds
+    # fresh arrays every tick).
+    arr = np.asarray(values, dtype=np.float64)
     if arr.ndim != 1 + len(shape_tail) or arr.shape[1:] != shape_tail:
         raise ValueError(f"{name}: expected shape [N, {', '.join(map(str, shape_tail))}]"
                          f" got {arr.shape}")
@@ -117,7 +119,7 @@ class RoadUsers:
             if arr.shape != (n,):
                 raise ValueError(f"RoadUsers.{name}: expected shape [{n}], got {arr.shape}")
             object.__setattr__(self, name, arr)
-        sig = np.array(self.signals, dtype=np.int64)
+        sig = np.asarray(self.signals, dtype=np.int64)
         sig.setflags(write=False)
         object.__setattr__(self, "signals", sig)
         if self.xy_m.shape[0] != n or sig.shape != (n,):

@@ -71,6 +71,7 @@ class HumanDriver:
         self._amber: dict[int, bool] = {}
         self._going: set[int] = set()
         self._overlooked: dict[str, bool] = {}
+        self._watched: dict[tuple[int, ...], frozenset[str]] = {}
         self.s_m = 0.0
         self.lateral_m = 0.0
         self.eyes_on_road = True
@@ -92,7 +93,18 @@ class HumanDriver:
             if c.signalised:
                 cues.signals[i] = world.signal(c.tls_id)[c.tls_link]
         on_path: set[int] = set()
-        for j, lane in enumerate(others.lane_ids):
+        # Only users on lanes that matter to this route (its own, or feeding a conflict
+        # ahead) are looked at one by one; the rest are filtered in one pass.
+        foe_maps = [(i, c, c.foe_lanes) for i, c in upcoming]
+        lights = {sig.id: sig.state for sig in world.signals}
+        key = tuple(i for i, _ in upcoming)
+        watched = self._watched.get(key)
+        if watched is None:
+            watched = frozenset(lane_start).union(*(fm for _, _, fm in foe_maps))
+            self._watched[key] = watched
+        relevant = [j for j, lane in enumerate(others.lane_ids) if lane in watched]
+        for j in relevant:
+            lane = others.lane_ids[j]
             s0 = lane_start.get(lane)
             if s0 is not None:
                 rear = s0 + others.lane_pos_m[j] * lane_scale[lane] - others.length_m[j]
@@ -100,8 +112,8 @@ class HumanDriver:
                     cues.leader_s = rear
                     cues.leader_v = float(others.speed_mps[j])
                 on_path.add(j)
-            for i, c in upcoming:
-                entries = c.foe_lanes.get(lane)
+            for i, c, fm in foe_maps:
+                entries = fm.get(lane)
                 if not entries or self._overlooks(others.ids[j]):
                     continue
                 dirs = blinker_directions(int(others.signals[j]))
@@ -110,7 +122,7 @@ class HumanDriver:
                         continue
                     internal = lane.startswith(":")
                     if fe.tls_link >= 0 and not internal:
-                        foe_light = world.signal(c.tls_id)[fe.tls_link]
+                        foe_light = lights[c.tls_id][fe.tls_link]
                         if foe_light in "rRu":
                             continue  # it has red: trust that it stops
                     d = fe.dist_m - float(others.lane_pos_m[j])

@@ -86,10 +86,15 @@ def _collision(world: WorldState) -> str | None:
     e, o = world.ego, world.others
     if len(o) == 0:
         return None
-    hit = boxes_overlap(e.x_m, e.y_m, e.heading_rad, e.length_m, e.width_m, o.xy_m,
-                        o.heading_rad, o.length_m, o.width_m)
+    # Only boxes whose bounding circles touch can overlap.
+    reach = 0.5 * (np.hypot(o.length_m, o.width_m) + math.hypot(e.length_m, e.width_m))
+    near = np.nonzero(np.hypot(o.xy_m[:, 0] - e.x_m, o.xy_m[:, 1] - e.y_m) <= reach)[0]
+    if len(near) == 0:
+        return None
+    hit = boxes_overlap(e.x_m, e.y_m, e.heading_rad, e.length_m, e.width_m, o.xy_m[near],
+                        o.heading_rad[near], o.length_m[near], o.width_m[near])
     idx = np.nonzero(hit)[0]
-    return o.ids[int(idx[0])] if len(idx) else None
+    return o.ids[int(near[idx[0]])] if len(idx) else None
 
 
 def _versions() -> dict[str, str]:

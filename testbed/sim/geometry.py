@@ -93,8 +93,14 @@ def time_to_collision(cx: float, cy: float, heading: float, speed: float, length
     if not possible.any():
         return float("inf")
     idx = np.nonzero(possible)[0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_out = np.where(a[idx] > 0, (-b[idx] + np.sqrt(np.maximum(disc[idx], 0.0))) / a[idx],
+                         np.inf)
     t0 = float(np.floor(max(0.0, float(t_in[idx].min())) / step_s) * step_s)
-    times = np.arange(t0, horizon_s + 1e-9, step_s)[:, None]  # [T, 1]
+    # Boxes can only touch while their bounding circles overlap: sample [t_in, t_out].
+    t1 = min(horizon_s, float(t_out.max()))
+    times = np.arange(t0, t1 + step_s + 1e-9, step_s)[:, None]  # [T, 1]
+    times = times[times[:, 0] <= horizon_s + 1e-9]
     ego_x = cx + vx0 * times
     ego_y = cy + vy0 * times
     others = np.stack([xy[idx, 0] + (rvx[idx] + vx0) * times,

@@ -23,6 +23,7 @@ import tempfile
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import libsumo
 import numpy as np
@@ -45,11 +46,6 @@ from testbed.sim.traffic import EGO_TYPE, background_flows, write_route_file
 EGO_ID = "ego"
 
 _active: SumoWorld | None = None
-
-
-def _nav_to_heading(angle_deg: float) -> float:
-    """SUMO's angle (degrees, clockwise from north) to our heading (CCW from +x)."""
-    return math.atan2(math.cos(math.radians(angle_deg)), math.sin(math.radians(angle_deg)))
 
 
 class SumoWorld(World):
@@ -247,49 +243,68 @@ class SumoWorld(World):
         return state
 
     def _observe(self) -> WorldState:
-        veh = libsumo.vehicle
-        ids = [v for v in veh.getIDList() if v != EGO_ID]
-        n = len(ids)
-        xy = np.empty((n, 2))
-        heading = np.empty(n)
-        speed = np.empty(n)
-        accel = np.empty(n)
-        length = np.empty(n)
-        width = np.empty(n)
-        signals = np.empty(n, dtype=np.int64)
-        lane_pos = np.empty(n)
-        lanes: list[str] = []
-        kinds: list[str] = []
+        g = _GETTERS
+        all_ids = g.id_list()
+        ids = [v for v in all_ids if v != EGO_ID]
         types = self._types
-        for i, vid in enumerate(ids):
-            t = types.get(vid)
-            if t is None:
-                t = (veh.getLength(vid), veh.getWidth(vid), veh.getTypeID(vid))
-                types[vid] = t
-            fx, fy = veh.getPosition(vid)
-            h = _nav_to_heading(veh.getAngle(vid))
-            xy[i, 0] = fx - 0.5 * t[0] * math.cos(h)
-            xy[i, 1] = fy - 0.5 * t[0] * math.sin(h)
-            heading[i] = h
-            speed[i] = veh.getSpeed(vid)
-            accel[i] = veh.getAcceleration(vid)
-            signals[i] = veh.getSignals(vid)
-            lanes.append(veh.getLaneID(vid))
-            lane_pos[i] = veh.getLanePosition(vid)
-            length[i] = t[0]
-            width[i] = t[1]
-            kinds.append(t[2])
+        for vid in ids:
+            if vid not in types:
+                types[vid] = (g.length(vid), g.width(vid), g.type_id(vid))
+        # One list comprehension per quantity, then numpy: per-vehicle Python work is
+        # what costs here, not the getters themselves.
+        front = np.array([g.position(v) for v in ids], dtype=np.float64).reshape(-1, 2)
+        angle = np.array([g.angle(v) for v in ids], dtype=np.float64)
+        speed = np.array([g.speed(v) for v in ids], dtype=np.float64)
+        accel = np.array([g.acceleration(v) for v in ids], dtype=np.float64)
+        signals = np.array([g.signals(v) for v in ids], dtype=np.int64)
+        lanes = tuple(g.lane_id(v) for v in ids)
+        lane_pos = np.array([g.lane_position(v) for v in ids], dtype=np.float64)
+        dims = [types[v] for v in ids]
+        length = np.array([d[0] for d in dims], dtype=np.float64)
+        width = np.array([d[1] for d in dims], dtype=np.float64)
+        kinds = tuple(d[2] for d in dims)
+        # SUMO: degrees clockwise from north, position at the front bumper.
+        heading = np.arctan2(np.cos(np.radians(angle)), np.sin(np.radians(angle)))
+        xy = front - 0.5 * length[:, None] * np.stack([np.cos(heading), np.sin(heading)], 1)
         for vid in libsumo.simulation.getArrivedIDList():
             types.pop(vid, None)
         for c in libsumo.simulation.getCollisions():
             if EGO_ID in (c.collider, c.victim):
                 self.sumo_collisions.append(c.victim if c.collider == EGO_ID else c.collider)
         others = RoadUsers(tuple(ids), xy, heading, speed, accel, length, width, signals,
-                           tuple(lanes), lane_pos, tuple(kinds))
+                           lanes, lane_pos, kinds)
         sig = tuple(TrafficSignal(t, libsumo.trafficlight.getRedYellowGreenState(t))
                     for t in self._tls)
-        ego_lane = veh.getLaneID(EGO_ID) if EGO_ID in veh.getIDList() else ""
+        ego_lane = g.lane_id(EGO_ID) if len(ids) < len(all_ids) else ""
         return WorldState(self._time, self.ego, others, sig, ego_lane)
+
+
+class _Getters:
+    """libsumo's vehicle getters, bound to its compiled functions where they exist: the
+    Python wrappers around them cost as much again as the calls themselves."""
+
+    def __init__(self) -> None:
+        raw = getattr(libsumo, "_libsumo", None)
+        veh = libsumo.vehicle
+
+        def pick(name: str) -> Any:
+            fast = getattr(raw, f"vehicle_{name}", None) if raw is not None else None
+            return fast if fast is not None else getattr(veh, name)
+
+        self.id_list = pick("getIDList")
+        self.position = pick("getPosition")
+        self.angle = pick("getAngle")
+        self.speed = pick("getSpeed")
+        self.acceleration = pick("getAcceleration")
+        self.signals = pick("getSignals")
+        self.lane_id = pick("getLaneID")
+        self.lane_position = pick("getLanePosition")
+        self.length = pick("getLength")
+        self.width = pick("getWidth")
+        self.type_id = pick("getTypeID")
+
+
+_GETTERS = _Getters()
 
 
 @contextlib.contextmanager
@@ -316,22 +331,22 @@ def raw_reference(world: SumoWorld, ticks: int) -> dict[str, float]:
     try:
         for _ in range(int(round(world.warmup_s / world._dt))):
             libsumo.simulationStep()
-        veh = libsumo.vehicle
+        g = _GETTERS
         t_step = t_read = 0.0
         count = 0
         for _ in range(ticks):
             t0 = time.perf_counter()
             libsumo.simulationStep()
             t1 = time.perf_counter()
-            ids = veh.getIDList()
+            ids = g.id_list()
             for vid in ids:
-                veh.getPosition(vid)
-                veh.getAngle(vid)
-                veh.getSpeed(vid)
-                veh.getAcceleration(vid)
-                veh.getSignals(vid)
-                veh.getLaneID(vid)
-                veh.getLanePosition(vid)
+                g.position(vid)
+                g.angle(vid)
+                g.speed(vid)
+                g.acceleration(vid)
+                g.signals(vid)
+                g.lane_id(vid)
+                g.lane_position(vid)
             t_step += t1 - t0
             t_read += time.perf_counter() - t1
             count += len(ids)
