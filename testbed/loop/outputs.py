@@ -96,11 +96,14 @@ def plot_trajectory(setup: EpisodeSetup, result: EpisodeResult, path: Path) -> N
                  f"outcome: {s['outcome']}"
                  + (f" with {s['collision_with']}" if s["collision_with"] else "")
                  + f"   min TTC: {ttc if ttc is not None else '-'} s", fontsize=9)
-    # Frame the junction and the ego's path rather than the whole network.
-    pts = rp
-    cx, cy = pts[:, 0].mean(), pts[:, 1].mean()
-    half = max(float(pts[:, 0].max() - pts[:, 0].min()),
-               float(pts[:, 1].max() - pts[:, 1].min())) / 2 + 20
+    # Frame the junction the ego crosses, not the whole network.
+    route = setup.route
+    if route.crossings:
+        c = route.crossings[0]
+        cx, cy = route.path.point_at(0.5 * (c.s_stop + c.s_exit))
+    else:
+        cx, cy = float(rp[:, 0].mean()), float(rp[:, 1].mean())
+    half = 90.0
     ax.set_xlim(cx - half, cx + half)
     ax.set_ylim(cy - half, cy + half)
     ax.set_aspect("equal")
