@@ -99,8 +99,8 @@ def plot_trajectory(setup: EpisodeSetup, result: EpisodeResult, path: Path) -> N
     # Frame the junction the ego crosses, not the whole network.
     route = setup.route
     if route.crossings:
-        c = route.crossings[0]
-        cx, cy = route.path.point_at(0.5 * (c.s_stop + c.s_exit))
+        first = route.crossings[0]
+        cx, cy = route.path.point_at(0.5 * (first.s_stop + first.s_exit))
     else:
         cx, cy = float(rp[:, 0].mean()), float(rp[:, 1].mean())
     half = 90.0
