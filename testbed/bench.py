@@ -66,7 +66,7 @@ def _in_child(fn: Any, arg: Any) -> Any:
 
 def run_bench(out: Path, quick: bool = False) -> dict[str, Any]:
     """Measure and write the JSON report (and a markdown table beside it)."""
-    seeds = [0] if quick else [0, 1, 2]
+    seeds = [0] if quick else [0, 1, 2, 3, 4]
     duration = 10.0 if quick else 60.0
     result: dict[str, Any] = {
         "machine": {"cpu": platform.processor() or platform.machine(),
@@ -80,9 +80,11 @@ def run_bench(out: Path, quick: bool = False) -> dict[str, Any]:
     result["machine"]["sumo"] = version("eclipse-sumo")
     result["machine"]["numpy"] = np.__version__
     for n, path in CONFIGS.items():
-        loops = [_in_child(_closed_loop, (str(path), s, duration)) for s in seeds]
-        ticks = int(min(r["ticks"] for r in loops))
-        raws = [_in_child(_raw, (str(path), s, ticks)) for s in seeds]
+        # Interleaved, so that a slow spell of a noisy machine hits both sides alike.
+        loops, raws = [], []
+        for s in seeds:
+            loops.append(_in_child(_closed_loop, (str(path), s, duration)))
+            raws.append(_in_child(_raw, (str(path), s, int(loops[-1]["ticks"]))))
         name = f"sumo-driver-only-nocameras-{n}"
         tick = statistics.median(r["tick_ms"] for r in loops)
         raw_tick = statistics.median(r["step_ms"] + r["read_ms"] for r in raws)

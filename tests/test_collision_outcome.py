@@ -99,10 +99,10 @@ def test_ttc_of_hand_built_world() -> None:
     # a stopped car 25.4 m ahead bumper to bumper, ego at 8 m/s: 3.175 s
     w = world(users(("stopped", EGO.x_m + L + 25.4, EGO.y_m, 0.0, 0.0, L, W)))
     t = _ttc(w)
-    assert 3.175 - 1e-9 <= t <= 3.175 + 0.1 + 1e-9
-    # beyond the 60 m look-around range: not considered
-    assert _ttc(world(users(("far", EGO.x_m + 61.0, EGO.y_m, math.pi, 20.0, L, W)))) == \
-        math.inf
+    assert t == pytest.approx(3.175, abs=1e-9)
+    # no look-around range: a head-on car 61 m away closing at 28 m/s counts too
+    far = _ttc(world(users(("far", EGO.x_m + 61.0, EGO.y_m, math.pi, 20.0, L, W))))
+    assert far == pytest.approx((61.0 - L) / 28.0, abs=1e-9)
     assert _ttc(world(RoadUsers.empty())) == math.inf
 
 

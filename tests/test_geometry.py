@@ -10,7 +10,9 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from shapely.geometry import Polygon
 
-from testbed.sim.geometry import TTC_STEP_S, box_corners, boxes_overlap, time_to_collision
+from testbed.sim.geometry import box_corners, boxes_overlap, time_to_collision
+
+TTC_STEP_S = 0.1  # resolution of the brute-force reference below
 
 L, W = 4.6, 1.85  # a passenger car
 Q = math.pi / 4
@@ -187,15 +189,13 @@ def test_head_on_known_time() -> None:
     # fronts 50 - 4.6 = 45.4 m apart, closing at 20 m/s: contact at 2.27 s
     t = ttc((0.0, 0.0, 0.0, 10.0, L, W), [(50.0, 0.0, math.pi, 10.0, L, W)])
     exact = (50.0 - L) / 20.0
-    assert exact - 1e-9 <= t <= exact + TTC_STEP_S + 1e-9
-    assert t == pytest.approx(2.3, abs=1e-9)  # the first 0.1 s sample that shows overlap
+    assert t == pytest.approx(exact, abs=1e-9)  # continuous, not sampled
 
 
-@pytest.mark.parametrize("step", [0.1, 0.05, 0.01])
-def test_rear_end_on_stopped_car_known_time(step: float) -> None:
+def test_rear_end_on_stopped_car_known_time() -> None:
     # 30 m centre to centre, both 4.6 m long: 25.4 m gap at 10 m/s -> 2.54 s
-    t = ttc((0.0, 0.0, 0.0, 10.0, L, W), [(30.0, 0.0, 0.0, 0.0, L, W)], step_s=step)
-    assert 2.54 - 1e-9 <= t <= 2.54 + step + 1e-9
+    t = ttc((0.0, 0.0, 0.0, 10.0, L, W), [(30.0, 0.0, 0.0, 0.0, L, W)])
+    assert t == pytest.approx(2.54, abs=1e-9)
 
 
 def test_crossing_path_known_time() -> None:
@@ -204,7 +204,7 @@ def test_crossing_path_known_time() -> None:
     # when its centre is at y = -W/2 - L/2, i.e. after (30 - W/2 - L/2) / 10 s
     t = ttc((0.0, 0.0, 0.0, 0.0, L, W), [(0.0, -30.0, math.pi / 2, 10.0, L, W)])
     exact = (30.0 - W / 2 - L / 2) / 10.0
-    assert exact - 1e-9 <= t <= exact + TTC_STEP_S + 1e-9
+    assert t == pytest.approx(exact, abs=1e-9)
 
 
 def test_parallel_lanes_passing_is_inf() -> None:
@@ -245,7 +245,7 @@ def test_earliest_of_several_users() -> None:
               (30.0, 3.5, math.pi, 10.0, L, W),   # passing in the next lane: never
               (20.0, 0.0, 0.0, 0.0, L, W)]        # stopped ahead: 15.4 / 10 = 1.54 s
     t = ttc((0.0, 0.0, 0.0, 10.0, L, W), others)
-    assert 1.54 - 1e-9 <= t <= 1.54 + TTC_STEP_S + 1e-9
+    assert t == pytest.approx(1.54, abs=1e-9)
 
 
 def _brute_force_ttc(ego: tuple[float, ...], other: tuple[float, ...],
@@ -272,39 +272,44 @@ def _gap_at(ego: tuple[float, ...], other: tuple[float, ...], t: float) -> float
         pa.intersection(pb).area)
 
 
+def _check_against_sampling(ego: tuple[float, ...], other: tuple[float, ...]) -> None:
+    """The exact TTC is a contact time, no sampled time before it shows overlap, and the
+    first sampled overlap comes no earlier than it."""
+    got = ttc(ego, [other])
+    want = _brute_force_ttc(ego, other)
+    if math.isfinite(got):
+        assert _gap_at(ego, other, got) <= 1e-6  # touching or overlapping at got
+        k_first = math.ceil(got / TTC_STEP_S - 1e-9)
+        earlier = _brute_force_ttc(ego, other, horizon=(k_first - 1) * TTC_STEP_S) \
+            if k_first >= 1 else math.inf
+        assert earlier == math.inf
+    if math.isfinite(want):
+        assert got <= want + 1e-9
+    else:
+        # no sample saw it: a contact shorter than a sample step, or near the horizon
+        assert got == math.inf or got > 6.0 - TTC_STEP_S or _gap_at(
+            ego, other, math.ceil(got / TTC_STEP_S) * TTC_STEP_S) > -1e-3
+
+
 @settings(deadline=None, max_examples=300)
 @given(ox=st.floats(-60.0, 60.0), oy=st.floats(-60.0, 60.0), oh=angle,
        ov=st.floats(0.0, 20.0), ev=st.floats(0.0, 20.0), eh=angle,
        ol=st.floats(0.5, 12.0), ow=st.floats(0.5, 3.0))
-def test_ttc_matches_brute_force_sampling(ox: float, oy: float, oh: float, ov: float,
-                                          ev: float, eh: float, ol: float, ow: float) -> None:
-    ego = (0.0, 0.0, eh, ev, L, W)
-    other = (ox, oy, oh, ov, ol, ow)
-    got = ttc(ego, [other])
-    want = _brute_force_ttc(ego, other)
-    if got != want:
-        # only a touching contact at a sample time may go either way
-        for t in (got, want):
-            if math.isfinite(t):
-                assume(abs(_gap_at(ego, other, t)) > 1e-6)
-    assert got == pytest.approx(want, abs=1e-9)
+def test_ttc_agrees_with_brute_force_sampling(ox: float, oy: float, oh: float, ov: float,
+                                             ev: float, eh: float, ol: float, ow: float
+                                             ) -> None:
+    _check_against_sampling((0.0, 0.0, eh, ev, L, W), (ox, oy, oh, ov, ol, ow))
 
 
 @settings(deadline=None, max_examples=300)
 @given(bearing=angle, r=st.floats(3.0, 60.0), aim=st.floats(-0.2, 0.2),
        ov=st.floats(0.0, 20.0), ev=st.floats(0.0, 15.0), eh=angle,
        ol=st.floats(0.5, 12.0), ow=st.floats(0.5, 3.0))
-def test_ttc_matches_brute_force_on_converging_users(bearing: float, r: float, aim: float,
-                                                     ov: float, ev: float, eh: float,
-                                                     ol: float, ow: float) -> None:
+def test_ttc_agrees_with_brute_force_on_converging_users(bearing: float, r: float,
+                                                         aim: float, ov: float, ev: float,
+                                                         eh: float, ol: float, ow: float
+                                                         ) -> None:
     # users heading (roughly) at the ego, so that most examples do collide
-    ego = (0.0, 0.0, eh, ev, L, W)
-    other = (r * math.cos(bearing), r * math.sin(bearing), bearing + math.pi + aim, ov,
-             ol, ow)
-    got = ttc(ego, [other])
-    want = _brute_force_ttc(ego, other)
-    if got != want:
-        for t in (got, want):
-            if math.isfinite(t):
-                assume(abs(_gap_at(ego, other, t)) > 1e-6)
-    assert got == pytest.approx(want, abs=1e-9)
+    _check_against_sampling((0.0, 0.0, eh, ev, L, W),
+                            (r * math.cos(bearing), r * math.sin(bearing),
+                             bearing + math.pi + aim, ov, ol, ow))

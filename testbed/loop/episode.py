@@ -31,7 +31,6 @@ from testbed.sim.geometry import TTC_HORIZON_S, boxes_overlap, time_to_collision
 
 #: A driver is "in a hazardous episode" below this time-to-collision (and on collision).
 HAZARD_TTC_S = 1.0
-_TTC_RANGE_M = 60.0
 _TRACE_EVERY_S = 0.5
 
 
@@ -72,14 +71,8 @@ def _rngs(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
 
 def _ttc(world: WorldState) -> float:
     e, o = world.ego, world.others
-    if len(o) == 0:
-        return math.inf
-    near = np.hypot(o.xy_m[:, 0] - e.x_m, o.xy_m[:, 1] - e.y_m) < _TTC_RANGE_M
-    if not near.any():
-        return math.inf
     return time_to_collision(e.x_m, e.y_m, e.heading_rad, e.speed_mps, e.length_m, e.width_m,
-                             o.xy_m[near], o.heading_rad[near], o.speed_mps[near],
-                             o.length_m[near], o.width_m[near])
+                             o.xy_m, o.heading_rad, o.speed_mps, o.length_m, o.width_m)
 
 
 def _collision(world: WorldState) -> str | None:

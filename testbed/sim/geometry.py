@@ -6,13 +6,14 @@ the separating-axis theorem on the four box axes, exact for rectangles.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from testbed.datatypes import FloatArray
 
-#: Time-to-collision search horizon and resolution.
+#: Time-to-collision search horizon.
 TTC_HORIZON_S = 6.0
-TTC_STEP_S = 0.1
 
 
 def boxes_overlap(cx: float, cy: float, heading: float, length: float, width: float,
@@ -63,53 +64,60 @@ def box_corners(cx: float, cy: float, heading: float, length: float, width: floa
 def time_to_collision(cx: float, cy: float, heading: float, speed: float, length: float,
                       width: float, xy: FloatArray, headings: FloatArray, speeds: FloatArray,
                       lengths: FloatArray, widths: FloatArray,
-                      horizon_s: float = TTC_HORIZON_S, step_s: float = TTC_STEP_S
-                      ) -> float:
+                      horizon_s: float = TTC_HORIZON_S) -> float:
     """Earliest time at which the ego's box and any other box overlap when every road
     user keeps its current velocity (speed along its heading).
 
+    Exact, not sampled: with constant velocities and headings the other box moves
+    relative to the ego by pure translation, so along each of the four separating axes
+    the boxes overlap during one time interval; they collide during the intersection of
+    the four (the separating-axis test for moving boxes).
+
     Returns 0.0 when already overlapping and ``inf`` when no overlap happens within
-    ``horizon_s``. Resolution is ``step_s``: a contact is reported at the first sampled
-    time that shows overlap.
+    ``horizon_s``.
     """
-    n = len(headings)
-    if n == 0:
+    if len(headings) == 0:
         return float("inf")
-    vx0, vy0 = speed * np.cos(heading), speed * np.sin(heading)
-    rvx = speeds * np.cos(headings) - vx0
-    rvy = speeds * np.sin(headings) - vy0
+    c0, s0 = math.cos(heading), math.sin(heading)
+    evx, evy = speed * c0, speed * s0
+    # Bounding circles first (vectorised): only users whose circles can meet within the
+    # horizon go on to the exact test, which is cheaper per user in plain Python.
     px = xy[:, 0] - cx
     py = xy[:, 1] - cy
-    # Bounding circles give the earliest possible contact; users that cannot touch
-    # within the horizon are dropped before the exact test.
-    rsum = 0.5 * np.hypot(lengths, widths) + 0.5 * float(np.hypot(length, width))
-    a = rvx * rvx + rvy * rvy
-    b = px * rvx + py * rvy
+    vx = speeds * np.cos(headings) - evx
+    vy = speeds * np.sin(headings) - evy
+    rsum = 0.5 * np.hypot(lengths, widths) + 0.5 * math.hypot(length, width)
+    a = vx * vx + vy * vy
+    b = px * vx + py * vy
     c = px * px + py * py - rsum * rsum
-    disc = b * b - a * c
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t_in = np.where(c <= 0, 0.0, (-b - np.sqrt(np.maximum(disc, 0.0))) / a)
-    possible = (c <= 0) | ((disc >= 0) & (b < 0) & (a > 0) & (t_in <= horizon_s))
-    if not possible.any():
-        return float("inf")
-    idx = np.nonzero(possible)[0]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t_out = np.where(a[idx] > 0, (-b[idx] + np.sqrt(np.maximum(disc[idx], 0.0))) / a[idx],
-                         np.inf)
-    t0 = float(np.floor(max(0.0, float(t_in[idx].min())) / step_s) * step_s)
-    # Boxes can only touch while their bounding circles overlap: sample [t_in, t_out].
-    t1 = min(horizon_s, float(t_out.max()))
-    times = np.arange(t0, t1 + step_s + 1e-9, step_s)[:, None]  # [T, 1]
-    times = times[times[:, 0] <= horizon_s + 1e-9]
-    ego_x = cx + vx0 * times
-    ego_y = cy + vy0 * times
-    others = np.stack([xy[idx, 0] + (rvx[idx] + vx0) * times,
-                       xy[idx, 1] + (rvy[idx] + vy0) * times], axis=-1)  # [T, M, 2]
-    # Shift both into the ego's moving frame origin per sample time.
-    rel = others - np.stack([ego_x, ego_y], axis=-1)
-    hit = boxes_overlap(0.0, 0.0, heading, length, width, rel, headings[idx],
-                        lengths[idx], widths[idx])  # [T, M]
-    rows = np.nonzero(hit.any(axis=1))[0]
-    if len(rows) == 0:
-        return float("inf")
-    return float(times[rows[0], 0])
+    reach_in_time = (b < 0) & (b * b - a * c >= 0) & (-b - np.sqrt(np.maximum(b * b - a * c, 0))
+                                                       <= horizon_s * a)
+    candidates = np.nonzero((c <= 0) | reach_in_time)[0]
+    best = math.inf
+    hl0, hw0 = 0.5 * length, 0.5 * width
+    for j in candidates.tolist():
+        c1, s1 = math.cos(headings[j]), math.sin(headings[j])
+        hl1, hw1 = 0.5 * float(lengths[j]), 0.5 * float(widths[j])
+        cr = abs(c0 * c1 + s0 * s1)
+        sr = abs(s0 * c1 - c0 * s1)
+        pxj, pyj, vxj, vyj = float(px[j]), float(py[j]), float(vx[j]), float(vy[j])
+        t_in, t_out = 0.0, min(horizon_s, best)
+        for ax, ay, reach in ((c0, s0, hl0 + hl1 * cr + hw1 * sr),
+                              (-s0, c0, hw0 + hl1 * sr + hw1 * cr),
+                              (c1, s1, hl1 + hl0 * cr + hw0 * sr),
+                              (-s1, c1, hw1 + hl0 * sr + hw0 * cr)):
+            d = pxj * ax + pyj * ay  # centre distance along the axis
+            rate = vxj * ax + vyj * ay
+            if abs(rate) < 1e-12:
+                if abs(d) > reach:
+                    t_in = math.inf  # separated along this axis for good
+                    break
+                continue
+            t1, t2 = (-reach - d) / rate, (reach - d) / rate
+            t_in = max(t_in, min(t1, t2))
+            t_out = min(t_out, max(t1, t2))
+            if t_in > t_out:
+                break
+        if t_in <= t_out:
+            best = t_in
+    return best

@@ -252,13 +252,14 @@ class SumoWorld(World):
                 types[vid] = (g.length(vid), g.width(vid), g.type_id(vid))
         # One list comprehension per quantity, then numpy: per-vehicle Python work is
         # what costs here, not the getters themselves.
-        front = np.array([g.position(v) for v in ids], dtype=np.float64).reshape(-1, 2)
-        angle = np.array([g.angle(v) for v in ids], dtype=np.float64)
-        speed = np.array([g.speed(v) for v in ids], dtype=np.float64)
-        accel = np.array([g.acceleration(v) for v in ids], dtype=np.float64)
-        signals = np.array([g.signals(v) for v in ids], dtype=np.int64)
-        lanes = tuple(g.lane_id(v) for v in ids)
-        lane_pos = np.array([g.lane_position(v) for v in ids], dtype=np.float64)
+        n = len(ids)
+        front = np.array(list(map(g.position, ids)), dtype=np.float64).reshape(-1, 2)
+        angle = np.fromiter(map(g.angle, ids), dtype=np.float64, count=n)
+        speed = np.fromiter(map(g.speed, ids), dtype=np.float64, count=n)
+        accel = np.fromiter(map(g.acceleration, ids), dtype=np.float64, count=n)
+        signals = np.fromiter(map(g.signals, ids), dtype=np.int64, count=n)
+        lanes = tuple(map(g.lane_id, ids))
+        lane_pos = np.fromiter(map(g.lane_position, ids), dtype=np.float64, count=n)
         dims = [types[v] for v in ids]
         length = np.array([d[0] for d in dims], dtype=np.float64)
         width = np.array([d[1] for d in dims], dtype=np.float64)
@@ -339,14 +340,14 @@ def raw_reference(world: SumoWorld, ticks: int) -> dict[str, float]:
             libsumo.simulationStep()
             t1 = time.perf_counter()
             ids = g.id_list()
-            for vid in ids:
-                g.position(vid)
-                g.angle(vid)
-                g.speed(vid)
-                g.acceleration(vid)
-                g.signals(vid)
-                g.lane_id(vid)
-                g.lane_position(vid)
+            # the same reads as the closed loop, without any conversion
+            list(map(g.position, ids))
+            list(map(g.angle, ids))
+            list(map(g.speed, ids))
+            list(map(g.acceleration, ids))
+            list(map(g.signals, ids))
+            list(map(g.lane_id, ids))
+            list(map(g.lane_position, ids))
             t_step += t1 - t0
             t_read += time.perf_counter() - t1
             count += len(ids)
