@@ -22,7 +22,8 @@ import numpy as np
 from testbed.scenario import LIBRARY_DIR, load_scenario
 
 BENCH_DIR = LIBRARY_DIR.parent / "bench"
-CONFIGS = {"20": BENCH_DIR / "light_20.yaml", "100": BENCH_DIR / "dense_100.yaml"}
+CONFIGS = {"20": BENCH_DIR / "light_20.yaml", "70": BENCH_DIR / "queues_70.yaml",
+           "100": BENCH_DIR / "dense_100.yaml"}
 
 
 def _closed_loop(args: tuple[str, int, float]) -> dict[str, Any]:

@@ -1,22 +1,9 @@
 name: bench_dense_100
 description: >
-  Benchmark load: about 100 background road users (long queues on three arms) at the
-  4-way signalised junction; the ego's own (south) arm is kept light so it can enter.
-network: {library: four_way_signalised}
+  Benchmark load: about 100 background road users on the two-lane arterial crossing
+  (platoons and queues on every arm).
+network: {library: four_way_arterial}
 ego: {entry: south, manoeuvre: straight}
-traffic:
-  approach_vph: 0
-  warmup_s: [150, 150]
-  flows:
-    - {entry: north, exit: south, vehs_per_hour: 500}
-    - {entry: north, exit: east, vehs_per_hour: 200}
-    - {entry: north, exit: west, vehs_per_hour: 200}
-    - {entry: east, exit: west, vehs_per_hour: 500}
-    - {entry: east, exit: north, vehs_per_hour: 200}
-    - {entry: east, exit: south, vehs_per_hour: 200}
-    - {entry: west, exit: east, vehs_per_hour: 500}
-    - {entry: west, exit: north, vehs_per_hour: 200}
-    - {entry: west, exit: south, vehs_per_hour: 200}
-    - {entry: south, exit: north, vehs_per_hour: 150}
+traffic: {approach_vph: 900, warmup_s: [150, 150]}
 driver: {profile: attentive}
 duration_s: 60
