@@ -265,38 +265,18 @@ def test_missing_network_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     out = tmp_path / "out"
     rc, _, err = run_main(capsys, ["run", str(path), "--out", str(out)])
     assert rc == 2
-    assert_one_error(err, "nope.net.xml", "not found")
+    assert_one_error(err, str(path), "network.file", "nope.net.xml", "not found")
     assert_nothing_written(out)
 
 
 @pytest.mark.usefixtures("in_process")
-def test_missing_network_file_names_scenario_and_field(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    path = write(tmp_path, "name: t\nnetwork: {file: nope.net.xml}\n"
-                           "ego: {entry: e1, exit: e2}\n")
-    _, _, err = run_main(capsys, ["run", str(path), "--out", str(tmp_path / "out")])
-    assert_one_error(err, str(path), "network.file", "nope.net.xml")
-
-
-@pytest.mark.usefixtures("in_process")
-def test_unknown_library_network_names_scenario_and_field(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    path = write(tmp_path, "name: t\nnetwork: {library: atlantis}\n"
-                           "ego: {entry: south, manoeuvre: left}\n")
-    rc, _, err = run_main(capsys, ["run", str(path), "--out", str(tmp_path / "out")])
-    assert rc == 2
-    assert_one_error(err, str(path), "network.library", "atlantis")
-
-
-@pytest.mark.usefixtures("in_process")
-def test_unknown_library_network_exit_2(tmp_path: Path,
-                                        capsys: pytest.CaptureFixture[str]) -> None:
+def test_unknown_library_network(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     path = write(tmp_path, "name: t\nnetwork: {library: atlantis}\n"
                            "ego: {entry: south, manoeuvre: left}\n")
     out = tmp_path / "out"
     rc, _, err = run_main(capsys, ["run", str(path), "--out", str(out)])
     assert rc == 2
-    assert_one_error(err, "atlantis", "no such library network")
+    assert_one_error(err, str(path), "network.library", "atlantis", "no such library network")
     assert_nothing_written(out)
 
 
