@@ -39,7 +39,6 @@ class DriverParams:
         min_gap_m: standstill gap ~2 m.
         max_accel_mps2: ~1.0-1.5 m/s^2.
         comfort_decel_mps2: ~1.5-2.0 m/s^2.
-        stop_decel_mps2: deceleration chosen when braking for a hazard, ~3.4 m/s^2 (AASHTO).
         max_decel_mps2: emergency braking on dry asphalt, ~7-8 m/s^2.
         lat_accel_mps2: lateral acceleration accepted in turns.
     Junctions:
@@ -68,7 +67,6 @@ class DriverParams:
     min_gap_m: float = 2.0
     max_accel_mps2: float = 1.5
     comfort_decel_mps2: float = 2.0
-    stop_decel_mps2: float = 3.4
     max_decel_mps2: float = 7.5
     lat_accel_mps2: float = 2.5
     critical_gap_left_major_s: float = 4.1
@@ -90,7 +88,7 @@ class DriverParams:
             if not math.isfinite(v) or v < 0:
                 raise ValueError(f"{f.name} must be a finite number >= 0, got {v}")
         for name in ("speed_factor", "max_accel_mps2", "comfort_decel_mps2",
-                     "stop_decel_mps2", "max_decel_mps2", "lat_accel_mps2", "gap_factor",
+                     "max_decel_mps2", "lat_accel_mps2", "gap_factor",
                      "lookahead_s", "min_lookahead_m"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0")
@@ -120,14 +118,13 @@ ATTENTIVE = DriverParams()
 DISTRACTED = dataclasses.replace(
     ATTENTIVE, reaction_time_s=1.5, glance_rate_per_s=0.2, glance_median_s=1.6,
     glance_sigma=0.45, glance_max_s=4.0, glance_free_lead_s=0.5, overlook_prob=0.15,
-    comfort_decel_mps2=3.4,
-    stop_decel_mps2=4.5, amber_stop_decel_mps2=3.0)
+    comfort_decel_mps2=3.4, amber_stop_decel_mps2=3.0)
 
 #: Accepts gaps well below the critical gap, runs late ambers, short time gap, harder
 #: braking, a little over the limit.
 AGGRESSIVE = dataclasses.replace(
     ATTENTIVE, reaction_time_s=0.8, speed_factor=1.15, time_headway_s=0.9, min_gap_m=1.5,
-    max_accel_mps2=2.5, comfort_decel_mps2=3.0, stop_decel_mps2=5.0, gap_factor=0.65,
+    max_accel_mps2=2.5, comfort_decel_mps2=3.0, gap_factor=0.65,
     amber_stop_decel_mps2=2.0, lat_accel_mps2=3.5, yield_approach_speed_mps=7.0)
 
 #: Slower reaction (impaired drivers ~+0.2-0.5 s), steering noise and lane drift.
