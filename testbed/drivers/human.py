@@ -103,32 +103,37 @@ class HumanDriver:
             watched = frozenset(lane_start).union(*(fm for _, _, fm in foe_maps))
             self._watched[key] = watched
         relevant = [j for j, lane in enumerate(others.lane_ids) if lane in watched]
+        # Plain floats: indexing numpy arrays one element at a time is slow.
+        lane_pos = others.lane_pos_m.tolist()
+        speeds = others.speed_mps.tolist()
+        lengths = others.length_m.tolist()
+        accels = others.accel_mps2.tolist()
+        signals = others.signals.tolist()
         for j in relevant:
             lane = others.lane_ids[j]
             s0 = lane_start.get(lane)
             if s0 is not None:
-                rear = s0 + others.lane_pos_m[j] * lane_scale[lane] - others.length_m[j]
+                rear = s0 + lane_pos[j] * lane_scale[lane] - lengths[j]
                 if rear > s_front - 0.5 and rear < cues.leader_s:
                     cues.leader_s = rear
-                    cues.leader_v = float(others.speed_mps[j])
+                    cues.leader_v = speeds[j]
                 on_path.add(j)
             for i, c, fm in foe_maps:
                 entries = fm.get(lane)
                 if not entries or self._overlooks(others.ids[j]):
                     continue
-                dirs = blinker_directions(int(others.signals[j]))
+                dirs = blinker_directions(signals[j])
+                internal = lane.startswith(":")
                 for fe in entries:
                     if fe.directions and not (fe.directions & dirs):
                         continue
-                    internal = lane.startswith(":")
                     if fe.tls_link >= 0 and not internal:
                         foe_light = lights[c.tls_id][fe.tls_link]
                         if foe_light in "rRu":
                             continue  # it has red: trust that it stops
-                    d = fe.dist_m - float(others.lane_pos_m[j])
                     cues.foes.setdefault(i, []).append(
-                        (fe.conflict, d, float(others.speed_mps[j]),
-                         float(others.accel_mps2[j]), fe.ego_yields))
+                        (fe.conflict, fe.dist_m - lane_pos[j], speeds[j], accels[j],
+                         fe.ego_yields))
         self._blockers(world, s_front, on_path, cues)
         return cues
 
