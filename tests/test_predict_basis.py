@@ -47,8 +47,8 @@ def test_degree_two_past_window_captures_mean_velocity_and_acceleration() -> Non
 
 @pytest.mark.parametrize("degree", range(7))
 def test_condition_number_stays_small(degree: int) -> None:
-    # Measured at 31 uniform samples: 1.00, 1.77, 2.36, 2.86, 3.31, 3.72, 4.10 for degree 0..6
-    # (a monomial basis in t over [0, 3] s reaches ~1e5 at degree 6).
+    # Measured at 31 uniform samples: 1.00, 1.68, 2.10, 2.44, 2.76, 3.07, 3.38 for degree 0..6
+    # (a monomial basis in t over [0, 3] s reaches 6.7e4 at degree 6).
     basis = PolynomialBasis(degree, horizon_s=3.0)
     cond = np.linalg.cond(basis.matrix(np.linspace(0.0, 3.0, 31)))
     assert cond < 5.0

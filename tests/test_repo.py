@@ -43,3 +43,10 @@ def test_only_sumo_module_imports_libsumo() -> None:
     offenders = [p for p in (ROOT / "testbed").rglob("*.py")
                  if "import libsumo" in p.read_text() and p.name != "sumo.py"]
     assert offenders == []
+
+
+def test_only_predict_imports_torch() -> None:
+    offenders = [p for p in (ROOT / "testbed").rglob("*.py")
+                 if ("import torch" in p.read_text() or "from torch" in p.read_text())
+                 and "predict" not in p.parts]
+    assert offenders == []

@@ -70,7 +70,8 @@ class PolynomialBasis:
         if t.ndim != 1:
             raise ValueError(f"times: expected shape [T], got {t.shape}")
         _finite(t, "times")
-        return legendre.legvander(self.normalised_time(t), self.degree)  # [T, D]
+        return np.asarray(legendre.legvander(self.normalised_time(t), self.degree),
+                          dtype=np.float64)  # [T, D]
 
     def project(self, times: npt.ArrayLike, xy: npt.ArrayLike) -> FloatArray:
         """Least-squares coefficients of a sampled trajectory.
