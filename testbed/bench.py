@@ -37,9 +37,14 @@ def _closed_loop(args: tuple[str, int, float]) -> dict[str, Any]:
     ticks = t["ticks"]
     loop_s = t["driver"] + t["copilot"] + t["world"] + t["metrics"]
     n_users = float(np.mean([r.n_others for r in result.ticks]))
+    per_tick = 1e3 * np.array(result.tick_stage_s)  # [ticks, 4] ms
+    stages = {"driver": per_tick[:, 0], "copilot": per_tick[:, 1], "world": per_tick[:, 2],
+              "metrics": per_tick[:, 3], "tick": per_tick.sum(axis=1)}
     return {
         "ticks": ticks, "road_users": n_users,
         "tick_ms": 1e3 * loop_s / ticks,
+        "percentiles_ms": {k: {"p50": float(np.percentile(v, 50)),
+                               "p99": float(np.percentile(v, 99))} for k, v in stages.items()},
         "stage_ms": {k: 1e3 * t[k] / ticks for k in
                      ("driver", "world", "sumo_step", "sumo_read", "metrics")},
         "real_time_factor": ticks * scenario.step_s / loop_s,
@@ -73,8 +78,8 @@ def run_bench(out: Path, quick: bool = False) -> dict[str, Any]:
         "machine": {"cpu": platform.processor() or platform.machine(),
                     "cores": os.cpu_count(), "python": platform.python_version(),
                     "platform": platform.platform()},
-        "real_time_factor": {}, "tick_ms": {}, "reference": {}, "ratio_to_raw": {},
-        "road_users": {},
+        "real_time_factor": {}, "tick_ms": {}, "stage_mean_ms": {}, "reference": {},
+        "ratio_to_raw": {}, "road_users": {},
     }
     from importlib.metadata import version
 
@@ -91,10 +96,14 @@ def run_bench(out: Path, quick: bool = False) -> dict[str, Any]:
         raw_tick = statistics.median(r["step_ms"] + r["read_ms"] for r in raws)
         result["real_time_factor"][name] = statistics.median(
             r["real_time_factor"] for r in loops)
-        result["tick_ms"][name] = {
+        result["stage_mean_ms"][name] = {
             "total": tick,
             **{k: statistics.median(r["stage_ms"][k] for r in loops)
                for k in loops[0]["stage_ms"]}}
+        # stage -> p50/p99 per tick (median over seeds), per configuration
+        result["tick_ms"][name] = {
+            k: {q: statistics.median(r["percentiles_ms"][k][q] for r in loops)
+                for q in ("p50", "p99")} for k in loops[0]["percentiles_ms"]}
         result["road_users"][name] = statistics.median(r["road_users"] for r in loops)
         result["reference"][f"raw-libsumo-{n}"] = {
             "step_ms": statistics.median(r["step_ms"] for r in raws),
@@ -106,13 +115,14 @@ def run_bench(out: Path, quick: bool = False) -> dict[str, Any]:
     tmp = out.with_suffix(".tmp")
     tmp.write_text(json.dumps(result, indent=2) + "\n")
     tmp.replace(out)
-    lines = ["| configuration | road users | real-time factor | tick [ms] | raw libsumo tick "
-             "[ms] | ratio |", "|---|---|---|---|---|---|"]
+    lines = ["| configuration | road users | real-time factor | mean tick [ms] | p99 tick [ms] "
+             "| raw libsumo tick [ms] | ratio |", "|---|---|---|---|---|---|---|"]
     for name, rtf in result["real_time_factor"].items():
         n = name.rsplit("-", 1)[1]
         ref = result["reference"][f"raw-libsumo-{n}"]
         lines.append(f"| {name} | {result['road_users'][name]:.0f} | {rtf:.0f}x | "
-                     f"{result['tick_ms'][name]['total']:.3f} | "
+                     f"{result['stage_mean_ms'][name]['total']:.3f} | "
+                     f"{result['tick_ms'][name]['tick']['p99']:.3f} | "
                      f"{ref['step_ms'] + ref['read_ms']:.3f} | "
                      f"{result['ratio_to_raw'][name]:.2f} |")
     out.with_suffix(".md").write_text("\n".join(lines) + "\n")

@@ -16,7 +16,11 @@ def test_bench_quick_writes_valid_json(tmp_path: Path) -> None:
     data = json.loads(out.read_text())
     for key in ("machine", "real_time_factor", "tick_ms", "reference", "ratio_to_raw"):
         assert key in data
-    for name in ("sumo-driver-only-nocameras-20", "sumo-driver-only-nocameras-100"):
+    for stages in data["tick_ms"].values():
+        for stage in ("driver", "world", "metrics", "tick"):
+            assert 0 < stages[stage]["p50"] <= stages[stage]["p99"]
+    for name in ("sumo-driver-only-nocameras-20", "sumo-driver-only-nocameras-70",
+                 "sumo-driver-only-nocameras-100"):
         assert data["real_time_factor"][name] > 0
         assert data["ratio_to_raw"][name] > 0
     assert (tmp_path / "bench.md").read_text().startswith("| configuration")

@@ -62,6 +62,8 @@ class EpisodeResult:
     #: wall-clock seconds per stage over the episode's ticks (benchmarks only: never
     #: part of the summary, which must be bit-identical across runs)
     timing: dict[str, float] = field(default_factory=dict)
+    #: wall-clock seconds of each tick's stages, [ticks, 4]: driver, co-pilot, world, metrics
+    tick_stage_s: list[tuple[float, float, float, float]] = field(default_factory=list)
 
 
 def _rngs(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
@@ -125,6 +127,7 @@ def run_episode(setup: EpisodeSetup, copilot: CoPilot | None = None) -> EpisodeR
     path = setup.route.path
     seg = 0
     timing = dict.fromkeys(("reset", "driver", "copilot", "world", "metrics"), 0.0)
+    per_tick: list[tuple[float, float, float, float]] = []
     clock = time.perf_counter
     with world:
         t0 = clock()
@@ -166,6 +169,7 @@ def run_episode(setup: EpisodeSetup, copilot: CoPilot | None = None) -> EpisodeR
             timing["copilot"] += t2 - t1
             timing["world"] += t3 - t2
             timing["metrics"] += t4 - t3
+            per_tick.append((t1 - t0, t2 - t1, t3 - t2, t4 - t3))
             if done:
                 outcome = Outcome.GOAL
                 break
@@ -197,4 +201,4 @@ def run_episode(setup: EpisodeSetup, copilot: CoPilot | None = None) -> EpisodeR
         "eyes_off_road_s": round(eyes_off_ticks * scenario.step_s, 3),
         "versions": _versions(),
     }
-    return EpisodeResult(summary, ticks, others_trace, state, timing)
+    return EpisodeResult(summary, ticks, others_trace, state, timing, per_tick)
