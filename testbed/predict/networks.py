@@ -192,7 +192,9 @@ class Backbone(nn.Module):
 
     def forward(self, inputs: PredictorInputs) -> torch.Tensor:
         """Trunk features [B, out_features]."""
-        check_inputs(inputs, self.config.past_dim)
+        inputs = PredictorInputs(*inputs)  # torch.jit.trace hands over a plain tuple
+        if not torch.jit.is_tracing():  # shape checks would be frozen into the trace
+            check_inputs(inputs, self.config.past_dim)
         raw = {Child.PAST: self.norm_past(inputs.past), Child.CAN: self.norm_can(inputs.can),
                Child.IMU: self.norm_imu(inputs.imu), Child.IMAGE: inputs.images}
         enabled = [self.children_nets[c.value](raw[c]) for c in ALL_CHILDREN
