@@ -239,3 +239,124 @@ class TickRecord:
     ttc_s: float
     n_others: int
     extras: dict[str, float] = field(default_factory=dict)
+
+
+def _nan_only_if_invalid(owner: str, valid: bool, values: dict[str, float]) -> None:
+    # The one rule for sensor frames: NaN is the "no measurement" marker and may appear only
+    # when the frame says it is invalid. inf is never a measurement.
+    for name, v in values.items():
+        if math.isinf(v) or (math.isnan(v) and valid):
+            raise ValueError(f"{owner}.{name} must be finite while valid=True, got {v}")
+
+
+@dataclass(frozen=True, slots=True)
+class CanFrame:
+    """Vehicle CAN signals as the bus delivers them (quantised, possibly delayed).
+
+    Attributes:
+        steering_wheel_angle_rad: hand-wheel angle, positive to the left.
+        gas: accelerator pedal position, 0 to 1 (quantised).
+        brake: brake pedal position, 0 to 1 (quantised).
+        wheel_speed_mps: vehicle speed from the wheel-speed sensors.
+        valid: False when the frame was lost (e.g. a CAN dropout); then every value is NaN
+            and consumers must not use them. While valid, every value is finite.
+    """
+
+    steering_wheel_angle_rad: float
+    gas: float
+    brake: float
+    wheel_speed_mps: float
+    valid: bool = True
+
+    def __post_init__(self) -> None:
+        _nan_only_if_invalid("CanFrame", self.valid, {
+            "steering_wheel_angle_rad": self.steering_wheel_angle_rad, "gas": self.gas,
+            "brake": self.brake, "wheel_speed_mps": self.wheel_speed_mps})
+
+
+@dataclass(frozen=True, slots=True)
+class ImuFrame:
+    """Inertial measurements in the ego frame.
+
+    Attributes:
+        yaw_rate_radps: yaw rate, positive counter-clockwise (turning left).
+        accel_long_mps2: longitudinal acceleration, positive forward.
+        accel_lat_mps2: lateral acceleration, positive to the left.
+        speed_mps: vehicle speed (wheel odometry, as the paper's "IMU" input uses it).
+        valid: False when no measurement is available; then values may be NaN. While
+            valid, every value is finite (a bias fault keeps it valid: wrong, not missing).
+    """
+
+    yaw_rate_radps: float
+    accel_long_mps2: float
+    accel_lat_mps2: float
+    speed_mps: float
+    valid: bool = True
+
+    def __post_init__(self) -> None:
+        _nan_only_if_invalid("ImuFrame", self.valid, {
+            "yaw_rate_radps": self.yaw_rate_radps, "accel_long_mps2": self.accel_long_mps2,
+            "accel_lat_mps2": self.accel_lat_mps2, "speed_mps": self.speed_mps})
+
+
+@dataclass(frozen=True, slots=True)
+class GnssFrame:
+    """A GNSS fix in the map frame.
+
+    Attributes:
+        x_m, y_m: antenna position (taken as the box centre) in the map frame.
+        heading_rad: heading in the map frame, wrapped to (-pi, pi].
+        valid: False when there is no fix; then values may be NaN. A GNSS jump fault keeps
+            valid=True on purpose: the receiver does not know it is wrong.
+    """
+
+    x_m: float
+    y_m: float
+    heading_rad: float
+    valid: bool = True
+
+    def __post_init__(self) -> None:
+        _nan_only_if_invalid("GnssFrame", self.valid, {
+            "x_m": self.x_m, "y_m": self.y_m, "heading_rad": self.heading_rad})
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class SensorFrame:
+    """Everything the sensors deliver at one tick.
+
+    Attributes:
+        time_s: the tick's simulated time (WorldState.time_s).
+        can, imu, gnss: the frames of each sensor, faults applied; check ``valid``.
+        past_xy_ego: [N, 2] past ego positions in the ego frame at this tick (x forward,
+            y left), oldest first; the last row is the current tick, (0, 0). N >= 1.
+        past_times_s: [N] times of those positions relative to this tick (<= 0, strictly
+            increasing, last entry 0).
+        images: camera images keyed by camera name, or None until the renderer fills them.
+        faults_active: values of the FaultKinds active at this tick (camera kinds too, for
+            the renderer to apply).
+    """
+
+    time_s: float
+    can: CanFrame
+    imu: ImuFrame
+    gnss: GnssFrame
+    past_xy_ego: FloatArray
+    past_times_s: FloatArray
+    images: dict[str, npt.NDArray[np.uint8]] | None = None
+    faults_active: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if not math.isfinite(self.time_s):
+            raise ValueError(f"SensorFrame.time_s must be finite, got {self.time_s}")
+        xy = _frozen_array(self.past_xy_ego, (2,), "SensorFrame.past_xy_ego")
+        times = _frozen_array(self.past_times_s, (), "SensorFrame.past_times_s")
+        n = xy.shape[0]
+        if n < 1 or times.shape != (n,):
+            raise ValueError(f"SensorFrame.past_times_s: expected shape [{n}] with N >= 1, "
+                             f"got {times.shape}")
+        if not (np.all(np.isfinite(xy)) and np.all(np.isfinite(times))):
+            raise ValueError("SensorFrame past trajectory must be finite")
+        if times[-1] != 0.0 or np.any(np.diff(times) <= 0.0):
+            raise ValueError("SensorFrame.past_times_s must be strictly increasing, ending at 0")
+        object.__setattr__(self, "past_xy_ego", xy)
+        object.__setattr__(self, "past_times_s", times)
