@@ -1,0 +1,313 @@
+"""Crash-safe episode logs in MCAP, with JSON messages that Foxglove can show.
+
+Every message is JSON (``message_encoding='json'``) under a JSON Schema, so Foxglove
+Studio reads the file as is. Poses follow ``foxglove.PoseInFrame`` and
+``foxglove.FrameTransform``, camera frames ``foxglove.CompressedImage`` (JSON encoding
+carries the bytes as base64 text).
+
+Crash safety: the writer fills ``.<name>.partial`` beside the target and publishes it with
+``os.replace`` only once the MCAP is finished and fsynced, so a file at the target path is
+always a finished log. Chunks are closed and flushed every ``flush_every_messages``
+messages or ``flush_every_s`` of log time, so a SIGKILL loses at most the last interval.
+
+Log times are integer nanoseconds derived from ``time_s`` only (never the wall clock):
+identical inputs give byte-identical files.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import math
+import os
+from pathlib import Path
+from types import TracebackType
+from typing import IO, Any
+
+from mcap.writer import CompressionType, Writer
+
+from testbed.datatypes import AppliedControl, DriverInput, EgoState, RoadUsers
+
+MAP_FRAME = "map"
+EGO_FRAME = "ego"
+TOPIC_EGO_POSE = "/ego/pose"
+TOPIC_EGO_STATE = "/ego/state"
+TOPIC_TF = "/tf"
+TOPIC_DRIVER = "/driver/input"
+TOPIC_CONTROL = "/control/applied"
+TOPIC_ROAD_USERS = "/world/road_users"
+#: Topics written by the typed methods; ``write_json`` refuses them.
+RESERVED_TOPICS = frozenset({TOPIC_EGO_POSE, TOPIC_EGO_STATE, TOPIC_TF, TOPIC_DRIVER,
+                             TOPIC_CONTROL, TOPIC_ROAD_USERS})
+
+
+class LogError(Exception):
+    """An episode log that cannot be written or read (corrupt, unfinished, misused)."""
+
+
+def partial_path(path: Path) -> Path:
+    """Where the log for ``path`` is written until it is finished."""
+    return path.with_name("." + path.name + ".partial")
+
+
+def _time_schema() -> dict[str, Any]:
+    return {"type": "object", "title": "time",
+            "properties": {"sec": {"type": "integer", "minimum": 0},
+                           "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}}
+
+
+def _xyz(title: str, names: str = "xyz") -> dict[str, Any]:
+    return {"type": "object", "title": title,
+            "properties": {n: {"type": "number"} for n in names}, "required": list(names)}
+
+
+#: JSON Schemas, keyed by schema name (Foxglove recognises the ``foxglove.*`` names).
+SCHEMAS: dict[str, dict[str, Any]] = {
+    "foxglove.PoseInFrame": {
+        "title": "foxglove.PoseInFrame", "type": "object",
+        "properties": {
+            "timestamp": _time_schema(),
+            "frame_id": {"type": "string"},
+            "pose": {"type": "object", "title": "foxglove.Pose",
+                     "properties": {"position": _xyz("foxglove.Vector3"),
+                                    "orientation": _xyz("foxglove.Quaternion", "xyzw")},
+                     "required": ["position", "orientation"]}},
+        "required": ["timestamp", "frame_id", "pose"]},
+    "foxglove.FrameTransform": {
+        "title": "foxglove.FrameTransform", "type": "object",
+        "properties": {
+            "timestamp": _time_schema(),
+            "parent_frame_id": {"type": "string"},
+            "child_frame_id": {"type": "string"},
+            "translation": _xyz("foxglove.Vector3"),
+            "rotation": _xyz("foxglove.Quaternion", "xyzw")},
+        "required": ["timestamp", "parent_frame_id", "child_frame_id", "translation",
+                     "rotation"]},
+    "foxglove.CompressedImage": {
+        "title": "foxglove.CompressedImage", "type": "object",
+        "properties": {
+            "timestamp": _time_schema(),
+            "frame_id": {"type": "string"},
+            "data": {"type": "string", "contentEncoding": "base64"},
+            "format": {"type": "string"}},
+        "required": ["timestamp", "frame_id", "data", "format"]},
+    "testbed.EgoState": {
+        "title": "testbed.EgoState", "type": "object",
+        "properties": {"time_s": {"type": "number"},
+                       **{f: {"type": "number"} for f in EgoState.__slots__}},
+        "required": ["time_s", *EgoState.__slots__]},
+    "testbed.DriverInput": {
+        "title": "testbed.DriverInput", "type": "object",
+        "properties": {"time_s": {"type": "number"},
+                       **{f: {"type": "number"} for f in DriverInput.__slots__}},
+        "required": ["time_s", *DriverInput.__slots__]},
+    "testbed.AppliedControl": {
+        "title": "testbed.AppliedControl", "type": "object",
+        "properties": {"time_s": {"type": "number"},
+                       **{f: {"type": "number"} for f in AppliedControl.__slots__}},
+        "required": ["time_s", *AppliedControl.__slots__]},
+    "testbed.RoadUsers": {
+        "title": "testbed.RoadUsers", "type": "object",
+        "properties": {
+            "time_s": {"type": "number"},
+            **{f: {"type": "array", "items": {"type": "string"}}
+               for f in ("ids", "lane_ids", "kinds")},
+            "xy_m": {"type": "array", "items": {"type": "array", "items": {"type": "number"},
+                                                 "minItems": 2, "maxItems": 2}},
+            **{f: {"type": "array", "items": {"type": "number"}}
+               for f in ("heading_rad", "speed_mps", "accel_mps2", "length_m", "width_m",
+                         "lane_pos_m")},
+            "signals": {"type": "array", "items": {"type": "integer"}}},
+        "required": ["time_s", *RoadUsers.__slots__]},
+    "testbed.Json": {"title": "testbed.Json", "type": "object"},
+}
+
+_TOPIC_SCHEMA = {TOPIC_EGO_POSE: "foxglove.PoseInFrame", TOPIC_TF: "foxglove.FrameTransform",
+                 TOPIC_EGO_STATE: "testbed.EgoState", TOPIC_DRIVER: "testbed.DriverInput",
+                 TOPIC_CONTROL: "testbed.AppliedControl",
+                 TOPIC_ROAD_USERS: "testbed.RoadUsers"}
+
+
+def time_ns(time_s: float) -> int:
+    """Log time in integer nanoseconds for ``time_s`` (must be finite and >= 0)."""
+    if not (math.isfinite(time_s) and time_s >= 0.0):
+        raise LogError(f"log time must be finite and >= 0, got {time_s}")
+    return round(time_s * 1e9)
+
+
+def _stamp(ns: int) -> dict[str, int]:
+    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+
+def _yaw_quaternion(heading_rad: float) -> dict[str, float]:
+    return {"x": 0.0, "y": 0.0, "z": math.sin(0.5 * heading_rad),
+            "w": math.cos(0.5 * heading_rad)}
+
+
+def _fields(value: EgoState | DriverInput | AppliedControl) -> dict[str, float]:
+    return {f: float(getattr(value, f)) for f in type(value).__slots__}
+
+
+class EpisodeLogWriter:
+    """Writes one episode's MCAP log; a context manager.
+
+    Args:
+        path: the finished log's path (``.mcap``); written as :func:`partial_path` first.
+        flush_every_messages: close the chunk and flush after this many messages.
+        flush_every_s: ... or once this much log time passed since the last flush.
+        fsync_on_flush: also fsync at each periodic flush (survives power loss, slower).
+        compression: chunk compression (zstd by default).
+    """
+
+    def __init__(self, path: Path, *, flush_every_messages: int = 500,
+                 flush_every_s: float = 1.0, fsync_on_flush: bool = False,
+                 compression: CompressionType = CompressionType.ZSTD) -> None:
+        if flush_every_messages < 1 or not flush_every_s > 0.0:
+            raise ValueError("flush intervals must be positive")
+        self.path = Path(path)
+        self.partial = partial_path(self.path)
+        self._flush_every_messages = flush_every_messages
+        self._flush_every_ns = time_ns(flush_every_s)
+        self._fsync_on_flush = fsync_on_flush
+        self._stream: IO[bytes] = open(self.partial, "wb")  # noqa: SIM115 (closed in close)
+        self._writer = Writer(self._stream, compression=compression, enable_data_crcs=True)
+        self._writer.start(profile="", library="testbed")
+        self._schema_ids: dict[str, int] = {}
+        self._channels: dict[str, tuple[int, str]] = {}  # topic -> (channel id, schema)
+        self._sequence: dict[int, int] = {}
+        self._since_flush = 0
+        self._last_flush_ns: int | None = None
+        self._closed = False
+
+    def __enter__(self) -> EpisodeLogWriter:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abandon()
+
+    def _channel(self, topic: str, schema_name: str) -> int:
+        if topic in self._channels:
+            channel_id, known = self._channels[topic]
+            if known != schema_name:
+                raise LogError(f"{self.partial}: topic {topic} has schema {known},"
+                               f" not {schema_name}")
+            return channel_id
+        if schema_name not in self._schema_ids:
+            data = json.dumps(SCHEMAS[schema_name], separators=(",", ":")).encode()
+            self._schema_ids[schema_name] = self._writer.register_schema(
+                schema_name, "jsonschema", data)
+        channel_id = self._writer.register_channel(topic, "json",
+                                                   self._schema_ids[schema_name])
+        self._channels[topic] = (channel_id, schema_name)
+        return channel_id
+
+    def _add(self, topic: str, schema_name: str, ns: int, message: dict[str, Any]) -> None:
+        if self._closed:
+            raise LogError(f"{self.partial}: write after close")
+        try:
+            data = json.dumps(message, separators=(",", ":"), allow_nan=False).encode()
+        except ValueError as err:  # Foxglove's JSON parser refuses NaN/Infinity too
+            raise LogError(f"{self.partial}: {topic}: non-finite number in message") from err
+        channel_id = self._channel(topic, schema_name)
+        seq = self._sequence.get(channel_id, 0)
+        self._sequence[channel_id] = seq + 1
+        self._writer.add_message(channel_id, log_time=ns, data=data, publish_time=ns,
+                                 sequence=seq)
+        self._since_flush += 1
+        if self._last_flush_ns is None:
+            self._last_flush_ns = ns
+        if (self._since_flush >= self._flush_every_messages
+                or ns - self._last_flush_ns >= self._flush_every_ns):
+            self.flush(fsync=self._fsync_on_flush)
+            self._last_flush_ns = ns
+
+    def flush(self, *, fsync: bool = False) -> None:
+        """Close the chunk in progress and hand it to the OS (and the disk, if ``fsync``).
+
+        Flushed records survive a SIGKILL of this process; fsynced ones a power loss.
+        """
+        self._writer.flush()  # finishes the chunk; does not fsync
+        if fsync:
+            os.fsync(self._stream.fileno())
+        self._since_flush = 0
+
+    def write_ego(self, time_s: float, ego: EgoState) -> None:
+        """The ego pose (/ego/pose, /tf map->ego) and its full state (/ego/state)."""
+        ns = time_ns(time_s)
+        position = {"x": float(ego.x_m), "y": float(ego.y_m), "z": 0.0}
+        rotation = _yaw_quaternion(float(ego.heading_rad))
+        self._add(TOPIC_EGO_POSE, _TOPIC_SCHEMA[TOPIC_EGO_POSE], ns,
+                  {"timestamp": _stamp(ns), "frame_id": MAP_FRAME,
+                   "pose": {"position": position, "orientation": rotation}})
+        self._add(TOPIC_TF, _TOPIC_SCHEMA[TOPIC_TF], ns,
+                  {"timestamp": _stamp(ns), "parent_frame_id": MAP_FRAME,
+                   "child_frame_id": EGO_FRAME, "translation": position, "rotation": rotation})
+        self._add(TOPIC_EGO_STATE, _TOPIC_SCHEMA[TOPIC_EGO_STATE], ns,
+                  {"time_s": float(time_s), **_fields(ego)})
+
+    def write_driver(self, time_s: float, driver: DriverInput) -> None:
+        """What the driver does with wheel and pedals (/driver/input)."""
+        self._add(TOPIC_DRIVER, _TOPIC_SCHEMA[TOPIC_DRIVER], time_ns(time_s),
+                  {"time_s": float(time_s), **_fields(driver)})
+
+    def write_control(self, time_s: float, control: AppliedControl) -> None:
+        """The control the vehicle executes (/control/applied)."""
+        self._add(TOPIC_CONTROL, _TOPIC_SCHEMA[TOPIC_CONTROL], time_ns(time_s),
+                  {"time_s": float(time_s), **_fields(control)})
+
+    def write_others(self, time_s: float, others: RoadUsers) -> None:
+        """Every other road user at this tick (/world/road_users), arrays as lists."""
+        self._add(TOPIC_ROAD_USERS, _TOPIC_SCHEMA[TOPIC_ROAD_USERS], time_ns(time_s), {
+            "time_s": float(time_s), "ids": list(others.ids), "xy_m": others.xy_m.tolist(),
+            "heading_rad": others.heading_rad.tolist(), "speed_mps": others.speed_mps.tolist(),
+            "accel_mps2": others.accel_mps2.tolist(), "length_m": others.length_m.tolist(),
+            "width_m": others.width_m.tolist(), "signals": others.signals.tolist(),
+            "lane_ids": list(others.lane_ids), "lane_pos_m": others.lane_pos_m.tolist(),
+            "kinds": list(others.kinds)})
+
+    def write_json(self, topic: str, time_s: float, payload: dict[str, Any]) -> None:
+        """Any JSON object (decisions, metrics, CAN, IMU) on its own topic."""
+        if topic in RESERVED_TOPICS:
+            raise LogError(f"{self.partial}: topic {topic} is written by a typed method")
+        self._add(topic, "testbed.Json", time_ns(time_s), payload)
+
+    def write_image(self, topic: str, time_s: float, jpeg_bytes: bytes, frame_id: str) -> None:
+        """One JPEG camera frame as ``foxglove.CompressedImage``."""
+        if topic in RESERVED_TOPICS:
+            raise LogError(f"{self.partial}: topic {topic} is written by a typed method")
+        ns = time_ns(time_s)
+        self._add(topic, "foxglove.CompressedImage", ns,
+                  {"timestamp": _stamp(ns), "frame_id": frame_id, "format": "jpeg",
+                   "data": base64.b64encode(jpeg_bytes).decode("ascii")})
+
+    def close(self) -> None:
+        """Finish the MCAP (summary, footer), fsync it and publish it at ``path``."""
+        if self._closed:
+            return
+        self._closed = True
+        self._writer.finish()
+        self._stream.flush()
+        os.fsync(self._stream.fileno())
+        self._stream.close()
+        os.replace(self.partial, self.path)
+        dir_fd = os.open(self.path.parent, os.O_RDONLY)
+        try:  # make the rename itself durable
+            os.fsync(dir_fd)
+        finally:
+            os.close(dir_fd)
+
+    def abandon(self) -> None:
+        """Flush what was written and leave it as the ``.partial`` file (no publish)."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._writer.flush()
+            self._stream.flush()
+            os.fsync(self._stream.fileno())
+        finally:
+            self._stream.close()
