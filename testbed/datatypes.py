@@ -33,6 +33,14 @@ def _frozen_array(values: object, shape_tail: tuple[int, ...], name: str) -> Flo
     return arr
 
 
+def require_finite(owner: str, obj: object, names: tuple[str, ...]) -> None:
+    """Raise ValueError naming the first of ``names`` on ``obj`` that is not finite."""
+    for name in names:
+        value = getattr(obj, name)
+        if not math.isfinite(value):
+            raise ValueError(f"{owner}.{name} must be finite, got {value}")
+
+
 class VehicleSignal(enum.IntFlag):
     """Signal lamps of a road user, bit-compatible with SUMO's vehicle signal bits."""
 
@@ -70,10 +78,9 @@ class EgoState:
     width_m: float = 1.85
 
     def __post_init__(self) -> None:
-        for name in ("x_m", "y_m", "heading_rad", "speed_mps", "yaw_rate_radps",
-                     "accel_long_mps2", "accel_lat_mps2", "road_wheel_angle_rad"):
-            if not math.isfinite(getattr(self, name)):
-                raise ValueError(f"EgoState.{name} must be finite, got {getattr(self, name)}")
+        require_finite("EgoState", self, (
+            "x_m", "y_m", "heading_rad", "speed_mps", "yaw_rate_radps", "accel_long_mps2",
+            "accel_lat_mps2", "road_wheel_angle_rad"))
         if self.speed_mps < 0.0:
             raise ValueError(f"EgoState.speed_mps must be >= 0, got {self.speed_mps}")
         if self.length_m <= 0.0 or self.width_m <= 0.0:

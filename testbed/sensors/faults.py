@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-from testbed.datatypes import CanFrame, GnssFrame, ImuFrame
+from testbed.datatypes import CanFrame, GnssFrame, ImuFrame, require_finite
 from testbed.scenario import FaultConfig, FaultKind
 
 _EDGE_TOL_S = 1e-9
@@ -50,10 +50,9 @@ class FaultEffects:
     gnss_jump_y_m: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("can_delay_s", "imu_yaw_bias_step_radps", "imu_accel_bias_step_mps2",
-                     "gnss_jump_x_m", "gnss_jump_y_m"):
-            if not math.isfinite(getattr(self, name)):
-                raise ValueError(f"FaultEffects.{name} must be finite")
+        require_finite("FaultEffects", self, (
+            "can_delay_s", "imu_yaw_bias_step_radps", "imu_accel_bias_step_mps2",
+            "gnss_jump_x_m", "gnss_jump_y_m"))
         if self.can_delay_s < 0.0:
             raise ValueError(f"FaultEffects.can_delay_s must be >= 0, got {self.can_delay_s}")
 
