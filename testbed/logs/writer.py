@@ -62,6 +62,14 @@ def _xyz(title: str, names: str = "xyz") -> dict[str, Any]:
 
 
 #: JSON Schemas, keyed by schema name (Foxglove recognises the ``foxglove.*`` names).
+def _number_record(title: str, fields: tuple[str, ...]) -> dict[str, Any]:
+    """Schema of a value type whose fields are all numbers, stamped with ``time_s``."""
+    return {"title": title, "type": "object",
+            "properties": {"time_s": {"type": "number"},
+                           **{f: {"type": "number"} for f in fields}},
+            "required": ["time_s", *fields]}
+
+
 SCHEMAS: dict[str, dict[str, Any]] = {
     "foxglove.PoseInFrame": {
         "title": "foxglove.PoseInFrame", "type": "object",
@@ -91,21 +99,9 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "data": {"type": "string", "contentEncoding": "base64"},
             "format": {"type": "string"}},
         "required": ["timestamp", "frame_id", "data", "format"]},
-    "testbed.EgoState": {
-        "title": "testbed.EgoState", "type": "object",
-        "properties": {"time_s": {"type": "number"},
-                       **{f: {"type": "number"} for f in EgoState.__slots__}},
-        "required": ["time_s", *EgoState.__slots__]},
-    "testbed.DriverInput": {
-        "title": "testbed.DriverInput", "type": "object",
-        "properties": {"time_s": {"type": "number"},
-                       **{f: {"type": "number"} for f in DriverInput.__slots__}},
-        "required": ["time_s", *DriverInput.__slots__]},
-    "testbed.AppliedControl": {
-        "title": "testbed.AppliedControl", "type": "object",
-        "properties": {"time_s": {"type": "number"},
-                       **{f: {"type": "number"} for f in AppliedControl.__slots__}},
-        "required": ["time_s", *AppliedControl.__slots__]},
+    "testbed.EgoState": _number_record("testbed.EgoState", EgoState.__slots__),
+    "testbed.DriverInput": _number_record("testbed.DriverInput", DriverInput.__slots__),
+    "testbed.AppliedControl": _number_record("testbed.AppliedControl", AppliedControl.__slots__),
     "testbed.RoadUsers": {
         "title": "testbed.RoadUsers", "type": "object",
         "properties": {
