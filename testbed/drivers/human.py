@@ -81,22 +81,20 @@ class HumanDriver:
         route = self.route
         cues = Cues(world.time_s, self.eyes_on_road)
         others = world.others
-        if len(others) == 0:
-            for i, c in enumerate(route.crossings):
-                if c.signalised and s_front < c.s_exit:
-                    cues.signals[i] = world.signal(c.tls_id)[c.tls_link]
-            return cues
-        lane_start = route.lane_start_s
-        lane_scale = route.lane_scale
+        lights = {sig.id: sig.state for sig in world.signals}
+        # The junctions ahead (the driver acts on the next one; a few are looked at).
         upcoming = [(i, c) for i, c in enumerate(route.crossings) if s_front < c.s_exit][:3]
         for i, c in upcoming:
             if c.signalised:
-                cues.signals[i] = world.signal(c.tls_id)[c.tls_link]
+                cues.signals[i] = lights[c.tls_id][c.tls_link]
+        if len(others) == 0:
+            return cues
+        lane_start = route.lane_start_s
+        lane_scale = route.lane_scale
         on_path: set[int] = set()
         # Only users on lanes that matter to this route (its own, or feeding a conflict
         # ahead) are looked at one by one; the rest are filtered in one pass.
         foe_maps = [(i, c, c.foe_lanes) for i, c in upcoming]
-        lights = {sig.id: sig.state for sig in world.signals}
         key = tuple(i for i, _ in upcoming)
         watched = self._watched.get(key)
         if watched is None:
