@@ -23,7 +23,7 @@ from testbed.sim.network import (
     validate_net_file,
 )
 from testbed.sim.route import EgoRoute, build_route, edge_manoeuvre, load_net
-from testbed.sim.traffic import background_flows
+from testbed.sim.traffic import approach_edge, background_flows
 
 
 @dataclass(frozen=True)
@@ -43,30 +43,20 @@ def _ego_edges(scenario: Scenario, network: BuiltNetwork, net: sumolib.net.Net
                ) -> tuple[str, str]:
     src = scenario.source or "<scenario>"
     ego = scenario.ego
-    if network.approaches:
-        if ego.entry not in network.approaches:
-            raise InputError(src, "ego.entry", f"unknown approach {ego.entry!r} (known: "
-                                               f"{', '.join(sorted(network.approaches))})")
-        entry = network.approaches[ego.entry].incoming_edge
-        if ego.exit is not None:
-            if ego.exit not in network.approaches:
-                raise InputError(src, "ego.exit", f"unknown approach {ego.exit!r} (known: "
-                                                  f"{', '.join(sorted(network.approaches))})")
-            exit_edge = network.approaches[ego.exit].outgoing_edge
-        else:
-            matches = [a.outgoing_edge for _, a in sorted(network.approaches.items())
-                       if net.getShortestPath(net.getEdge(entry),
-                                              net.getEdge(a.outgoing_edge))[0] is not None
-                       and edge_manoeuvre(net, entry, a.outgoing_edge) == ego.manoeuvre]
-            if not matches:
-                raise InputError(src, "ego.manoeuvre", f"no {ego.manoeuvre} from approach "
-                                                       f"{ego.entry!r} in {network.name}")
-            exit_edge = matches[0]
+    entry = approach_edge(network, ego.entry, True, src, "ego.entry")
+    if ego.exit is not None:
+        exit_edge = approach_edge(network, ego.exit, False, src, "ego.exit")
+    elif not network.approaches:
+        raise InputError(src, "ego.exit", "a user network needs an explicit exit edge")
     else:
-        entry = ego.entry
-        if ego.exit is None:
-            raise InputError(src, "ego.exit", "a user network needs an explicit exit edge")
-        exit_edge = ego.exit
+        matches = [a.outgoing_edge for _, a in sorted(network.approaches.items())
+                   if net.getShortestPath(net.getEdge(entry),
+                                          net.getEdge(a.outgoing_edge))[0] is not None
+                   and edge_manoeuvre(net, entry, a.outgoing_edge) == ego.manoeuvre]
+        if not matches:
+            raise InputError(src, "ego.manoeuvre", f"no {ego.manoeuvre} from approach "
+                                                   f"{ego.entry!r} in {network.name}")
+        exit_edge = matches[0]
     for eid, name in ((entry, "ego.entry"), (exit_edge, "ego.exit")):
         if not net.hasEdge(eid):
             raise InputError(src, name, f"edge {eid!r} is not in the network")

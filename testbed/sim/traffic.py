@@ -43,8 +43,9 @@ class Flow:
     vehs_per_hour: float
 
 
-def _edge_of(network: BuiltNetwork, name: str, incoming: bool, source: str, where: str
-             ) -> str:
+def approach_edge(network: BuiltNetwork, name: str, incoming: bool, source: str, where: str
+                  ) -> str:
+    """The edge an approach name stands for (user networks name edges directly)."""
     if not network.approaches:
         return name  # user networks name edges directly
     try:
@@ -81,8 +82,8 @@ def background_flows(scenario: Scenario, network: BuiltNetwork, net: sumolib.net
                         flows.append(Flow(e_in, e_out, rate))
     for i, f in enumerate(tc.flows):
         where = f"traffic.flows[{i}]"
-        e_in = _edge_of(network, f.entry, True, src, f"{where}.entry")
-        e_out = _edge_of(network, f.exit, False, src, f"{where}.exit")
+        e_in = approach_edge(network, f.entry, True, src, f"{where}.entry")
+        e_out = approach_edge(network, f.exit, False, src, f"{where}.exit")
         shortest_edges(net, e_in, e_out, src, where)
         if f.vehs_per_hour * tc.density > 0:
             flows.append(Flow(e_in, e_out, f.vehs_per_hour * tc.density))
