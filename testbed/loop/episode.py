@@ -104,15 +104,10 @@ def _versions() -> dict[str, str]:
 
 def run_episode(setup: EpisodeSetup, copilot: CoPilot | None = None) -> EpisodeResult:
     """Run one episode to its outcome (goal, collision, off-road or timeout)."""
-    import testbed.sim.sumo  # noqa: F401  (registers the backend)
-    from testbed.sim.base import BACKENDS
-
     scenario = setup.scenario
     copilot = copilot or PassThrough()
     world_rng, driver_rng = _rngs(setup.seed)
-    world_cls = BACKENDS.get(str(scenario.backend))
-    world = world_cls(scenario, setup.network, setup.route, setup.net,  # type: ignore[call-arg]
-                      setup.seed, world_rng)
+    world = setup.make_world(world_rng)
     driver = MODELS.get("human")(setup.driver, setup.route, driver_rng, scenario.step_s)
     vp = DEFAULT_VEHICLE
     ticks: list[TickRecord] = []

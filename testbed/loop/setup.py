@@ -10,11 +10,13 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+import numpy as np
 import sumolib
 
 from testbed.drivers import PROFILES, DriverParams
 from testbed.errors import InputError
 from testbed.scenario import Backend, Mode, Scenario, load_scenario
+from testbed.sim.base import BACKENDS, World
 from testbed.sim.network import (
     BuiltNetwork,
     build_library_network,
@@ -37,6 +39,14 @@ class EpisodeSetup:
     net: sumolib.net.Net
     route: EgoRoute
     driver: DriverParams
+
+    def make_world(self, rng: np.random.Generator) -> World:
+        """The episode's world, not started yet (``reset()`` starts it)."""
+        import testbed.sim.sumo  # noqa: F401  (registers the backend)
+
+        world_cls = BACKENDS.get(str(self.scenario.backend))
+        return world_cls(self.scenario, self.network, self.route, self.net,  # type: ignore[call-arg]
+                         self.seed, rng)
 
 
 def _ego_edges(scenario: Scenario, network: BuiltNetwork, net: sumolib.net.Net
