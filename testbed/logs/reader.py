@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import base64
 import json
+import math
 import struct
 import zlib
 from collections import Counter
@@ -18,20 +19,41 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
+import numpy.typing as npt
 import zstandard
 from mcap.exceptions import McapError, RecordLengthLimitExceeded
 from mcap.reader import NonSeekingReader, SeekingReader
 from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import CRCValidationError
 
-from testbed.datatypes import AppliedControl, DriverInput, EgoState, FloatArray, RoadUsers
+from testbed.datatypes import (
+    AppliedControl,
+    CanFrame,
+    DriverInput,
+    EgoState,
+    FloatArray,
+    GnssFrame,
+    ImuFrame,
+    RoadUsers,
+    SensorFrame,
+)
 from testbed.logs.writer import (
+    CAMERAS,
+    TOPIC_CAN,
     TOPIC_CONTROL,
     TOPIC_DRIVER,
     TOPIC_EGO_STATE,
+    TOPIC_FAULTS,
+    TOPIC_GNSS,
+    TOPIC_IMU,
+    TOPIC_META,
+    TOPIC_PAST,
     TOPIC_ROAD_USERS,
+    TOPIC_SUMMARY,
     LogError,
+    camera_topic,
     partial_path,
 )
 
@@ -52,6 +74,13 @@ class ImageFrame:
     frame_id: str
     jpeg: bytes
 
+    def decode(self) -> npt.NDArray[np.uint8]:
+        """The image as RGB uint8 [H, W, 3]."""
+        bgr = cv2.imdecode(np.frombuffer(self.jpeg, dtype=np.uint8), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise LogError(f"camera frame {self.frame_id} at {self.time_s} s: not a JPEG")
+        return np.asarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), dtype=np.uint8)
+
 
 @dataclass(frozen=True, slots=True)
 class EpisodeLog:
@@ -61,6 +90,9 @@ class EpisodeLog:
         path: the file read.
         complete: True for a finished log; False for a recovered unfinished one.
         ego, driver, control, road_users: (time_s, value) per tick.
+        can, imu, gnss: (time_s, frame) per tick, as the sensors delivered them.
+        past: (time_s, past_xy_ego [N, 2], past_times_s [N]) per tick.
+        faults: (time_s, active fault kinds) per tick.
         messages: every other JSON topic: (time_s from the log time, payload).
         images: image topics: frames in file order.
     """
@@ -71,8 +103,57 @@ class EpisodeLog:
     driver: list[tuple[float, DriverInput]] = field(default_factory=list)
     control: list[tuple[float, AppliedControl]] = field(default_factory=list)
     road_users: list[tuple[float, RoadUsers]] = field(default_factory=list)
+    can: list[tuple[float, CanFrame]] = field(default_factory=list)
+    imu: list[tuple[float, ImuFrame]] = field(default_factory=list)
+    gnss: list[tuple[float, GnssFrame]] = field(default_factory=list)
+    past: list[tuple[float, FloatArray, FloatArray]] = field(default_factory=list)
+    faults: list[tuple[float, tuple[str, ...]]] = field(default_factory=list)
     messages: dict[str, list[tuple[float, dict[str, Any]]]] = field(default_factory=dict)
     images: dict[str, list[ImageFrame]] = field(default_factory=dict)
+
+
+    @property
+    def meta(self) -> dict[str, Any]:
+        """The episode's metadata (/episode/meta); empty if the log has none."""
+        got = self.messages.get(TOPIC_META, [])
+        return dict(got[0][1]) if got else {}
+
+    @property
+    def summary(self) -> dict[str, Any] | None:
+        """The episode summary (/episode/summary); None for an unfinished episode."""
+        got = self.messages.get(TOPIC_SUMMARY, [])
+        return dict(got[0][1]) if got else None
+
+    def sensor_frames(self, *, images: bool = True) -> list[SensorFrame]:
+        """The sensor frames of every tick, as the loop saw them.
+
+        Args:
+            images: decode the camera images into ``SensorFrame.images`` (slower).
+
+        Raises:
+            LogError: the sensor topics disagree on the ticks they hold.
+        """
+        n = len(self.can)
+        if not (len(self.imu) == len(self.gnss) == len(self.past) == len(self.faults) == n):
+            raise LogError(f"{self.path}: sensor topics hold different numbers of ticks: "
+                           f"can {n}, imu {len(self.imu)}, gnss {len(self.gnss)}, "
+                           f"past {len(self.past)}, faults {len(self.faults)}")
+        cams: dict[str, dict[float, ImageFrame]] = {}
+        if images:
+            for name in CAMERAS:
+                frames = self.images.get(camera_topic(name), [])
+                cams[name] = {f.time_s: f for f in frames}
+        out = []
+        for k in range(n):
+            t = self.can[k][0]
+            if not (self.imu[k][0] == self.gnss[k][0] == self.past[k][0]
+                    == self.faults[k][0] == t):
+                raise LogError(f"{self.path}: sensor topics out of step at message {k}")
+            imgs = {name: by_t[t].decode() for name, by_t in cams.items() if t in by_t}
+            out.append(SensorFrame(t, self.can[k][1], self.imu[k][1], self.gnss[k][1],
+                                   self.past[k][1], self.past[k][2], imgs or None,
+                                   self.faults[k][1]))
+        return out
 
 
 def _is_partial(path: Path) -> bool:
@@ -190,6 +271,11 @@ def _records(path: Path, allow_partial: bool) -> tuple[list[_Record], bool]:
             raise LogError(f"{path}: corrupt log: {err}") from err
 
 
+_SENSOR_TYPES: dict[str, type[CanFrame | ImuFrame | GnssFrame]] = {
+    TOPIC_CAN: CanFrame, TOPIC_IMU: ImuFrame, TOPIC_GNSS: GnssFrame}
+_SENSOR_FIELD = {TOPIC_CAN: "can", TOPIC_IMU: "imu", TOPIC_GNSS: "gnss"}
+
+
 def _road_users(p: dict[str, Any]) -> RoadUsers:
     def arr(name: str) -> FloatArray:
         return np.asarray(p[name], dtype=np.float64)
@@ -226,6 +312,21 @@ def read_log(path: Path, *, allow_partial: bool = False) -> EpisodeLog:
             elif topic == TOPIC_CONTROL:
                 t = payload.pop("time_s")
                 log.control.append((t, AppliedControl(**payload)))
+            elif topic in _SENSOR_TYPES:
+                t = payload.pop("time_s")
+                cls = _SENSOR_TYPES[topic]
+                values: dict[str, Any] = {k: math.nan if v is None else v
+                                          for k, v in payload.items()}
+                value = cls(**values)
+                getattr(log, _SENSOR_FIELD[topic]).append((t, value))
+            elif topic == TOPIC_PAST:
+                log.past.append((payload["time_s"],
+                                 np.stack([np.asarray(payload["x_m"], dtype=np.float64),
+                                           np.asarray(payload["y_m"], dtype=np.float64)],
+                                          axis=1),
+                                 np.asarray(payload["t_s"], dtype=np.float64)))
+            elif topic == TOPIC_FAULTS:
+                log.faults.append((payload["time_s"], tuple(payload["active"])))
             elif topic == TOPIC_ROAD_USERS:
                 log.road_users.append((payload["time_s"], _road_users(payload)))
             elif _schema is not None and _schema.name == "foxglove.CompressedImage":

@@ -17,6 +17,7 @@ identical inputs give byte-identical files.
 from __future__ import annotations
 
 import base64
+import dataclasses
 import json
 import math
 import os
@@ -24,9 +25,21 @@ from pathlib import Path
 from types import TracebackType
 from typing import IO, Any
 
+import cv2
+import numpy as np
+import numpy.typing as npt
 from mcap.writer import CompressionType, Writer
 
-from testbed.datatypes import AppliedControl, DriverInput, EgoState, RoadUsers
+from testbed.datatypes import (
+    AppliedControl,
+    CanFrame,
+    DriverInput,
+    EgoState,
+    GnssFrame,
+    ImuFrame,
+    RoadUsers,
+    SensorFrame,
+)
 
 MAP_FRAME = "map"
 EGO_FRAME = "ego"
@@ -36,9 +49,32 @@ TOPIC_TF = "/tf"
 TOPIC_DRIVER = "/driver/input"
 TOPIC_CONTROL = "/control/applied"
 TOPIC_ROAD_USERS = "/world/road_users"
+TOPIC_CAN = "/sensors/can"
+TOPIC_IMU = "/sensors/imu"
+TOPIC_GNSS = "/sensors/gnss"
+TOPIC_PAST = "/sensors/past_trajectory"
+TOPIC_FAULTS = "/sensors/faults"
+#: Written once, at the first tick: scenario, seed, intersection, manoeuvre, profile,
+#: weather, backend, step, sensor settings (what a dataset's metadata comes from).
+TOPIC_META = "/episode/meta"
+#: Per tick: time to collision, number of road users, driver attention.
+TOPIC_METRICS = "/episode/metrics"
+#: Written once, after the last tick: the episode summary (as summary.json).
+TOPIC_SUMMARY = "/episode/summary"
+CAMERAS = ("front", "left", "right")
 #: Topics written by the typed methods; ``write_json`` refuses them.
 RESERVED_TOPICS = frozenset({TOPIC_EGO_POSE, TOPIC_EGO_STATE, TOPIC_TF, TOPIC_DRIVER,
-                             TOPIC_CONTROL, TOPIC_ROAD_USERS})
+                             TOPIC_CONTROL, TOPIC_ROAD_USERS, TOPIC_CAN, TOPIC_IMU,
+                             TOPIC_GNSS, TOPIC_PAST, TOPIC_FAULTS})
+
+
+def camera_topic(name: str) -> str:
+    """The CompressedImage topic of camera ``name``."""
+    return f"/camera/{name}/compressed"
+
+
+def camera_frame_id(name: str) -> str:
+    return f"camera_{name}"
 
 
 class LogError(Exception):
@@ -68,6 +104,18 @@ def _number_record(title: str, fields: tuple[str, ...]) -> dict[str, Any]:
             "properties": {"time_s": {"type": "number"},
                            **{f: {"type": "number"} for f in fields}},
             "required": ["time_s", *fields]}
+
+
+def _sensor_record(title: str, fields: tuple[str, ...]) -> dict[str, Any]:
+    """Schema of a sensor frame: numbers (null while ``valid`` is false) and ``valid``."""
+    return {"title": title, "type": "object",
+            "properties": {"time_s": {"type": "number"}, "valid": {"type": "boolean"},
+                           **{f: {"type": ["number", "null"]} for f in fields}},
+            "required": ["time_s", "valid", *fields]}
+
+
+def _value_fields(cls: type[CanFrame | ImuFrame | GnssFrame]) -> tuple[str, ...]:
+    return tuple(f.name for f in dataclasses.fields(cls) if f.name != "valid")
 
 
 SCHEMAS: dict[str, dict[str, Any]] = {
@@ -115,13 +163,30 @@ SCHEMAS: dict[str, dict[str, Any]] = {
                          "lane_pos_m")},
             "signals": {"type": "array", "items": {"type": "integer"}}},
         "required": ["time_s", *RoadUsers.__slots__]},
+    "testbed.CanFrame": _sensor_record("testbed.CanFrame", _value_fields(CanFrame)),
+    "testbed.ImuFrame": _sensor_record("testbed.ImuFrame", _value_fields(ImuFrame)),
+    "testbed.GnssFrame": _sensor_record("testbed.GnssFrame", _value_fields(GnssFrame)),
+    "testbed.PastTrajectory": {
+        "title": "testbed.PastTrajectory", "type": "object",
+        "description": "Past ego positions in the ego frame of this tick, oldest first.",
+        "properties": {"time_s": {"type": "number"},
+                       **{f: {"type": "array", "items": {"type": "number"}}
+                          for f in ("x_m", "y_m", "t_s")}},
+        "required": ["time_s", "x_m", "y_m", "t_s"]},
+    "testbed.Faults": {
+        "title": "testbed.Faults", "type": "object",
+        "properties": {"time_s": {"type": "number"},
+                       "active": {"type": "array", "items": {"type": "string"}}},
+        "required": ["time_s", "active"]},
     "testbed.Json": {"title": "testbed.Json", "type": "object"},
 }
 
 _TOPIC_SCHEMA = {TOPIC_EGO_POSE: "foxglove.PoseInFrame", TOPIC_TF: "foxglove.FrameTransform",
                  TOPIC_EGO_STATE: "testbed.EgoState", TOPIC_DRIVER: "testbed.DriverInput",
                  TOPIC_CONTROL: "testbed.AppliedControl",
-                 TOPIC_ROAD_USERS: "testbed.RoadUsers"}
+                 TOPIC_ROAD_USERS: "testbed.RoadUsers", TOPIC_CAN: "testbed.CanFrame",
+                 TOPIC_IMU: "testbed.ImuFrame", TOPIC_GNSS: "testbed.GnssFrame",
+                 TOPIC_PAST: "testbed.PastTrajectory", TOPIC_FAULTS: "testbed.Faults"}
 
 
 def time_ns(time_s: float) -> int:
@@ -142,6 +207,27 @@ def _yaw_quaternion(heading_rad: float) -> dict[str, float]:
 
 def _fields(value: EgoState | DriverInput | AppliedControl) -> dict[str, float]:
     return {f: float(getattr(value, f)) for f in type(value).__slots__}
+
+
+def _sensor_fields(value: CanFrame | ImuFrame | GnssFrame) -> dict[str, Any]:
+    """Values with NaN as null (JSON has no NaN), plus the ``valid`` flag."""
+    out: dict[str, Any] = {"valid": bool(value.valid)}
+    for f in _value_fields(type(value)):
+        v = float(getattr(value, f))
+        out[f] = v if math.isfinite(v) else None
+    return out
+
+
+def encode_jpeg(image_rgb: npt.NDArray[np.uint8], quality: int = 90) -> bytes:
+    """JPEG bytes of an RGB uint8 [H, W, 3] image (deterministic for equal input)."""
+    if image_rgb.dtype != np.uint8 or image_rgb.ndim != 3 or image_rgb.shape[2] != 3:
+        raise LogError(f"camera image must be uint8 [H, W, 3], got {image_rgb.dtype} "
+                       f"{image_rgb.shape}")
+    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(image_rgb, cv2.COLOR_RGB2BGR),
+                           [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise LogError("JPEG encoding failed")
+    return bytes(buf)
 
 
 class EpisodeLogWriter:
@@ -264,6 +350,23 @@ class EpisodeLogWriter:
             "width_m": others.width_m.tolist(), "signals": others.signals.tolist(),
             "lane_ids": list(others.lane_ids), "lane_pos_m": others.lane_pos_m.tolist(),
             "kinds": list(others.kinds)})
+
+    def write_sensors(self, frame: SensorFrame, *, jpeg_quality: int = 90) -> None:
+        """One tick of sensor output: CAN, IMU, GNSS, past trajectory, active faults and,
+        when the frame has them, the camera images (one CompressedImage topic each)."""
+        ns = time_ns(frame.time_s)
+        t = float(frame.time_s)
+        for topic, value in ((TOPIC_CAN, frame.can), (TOPIC_IMU, frame.imu),
+                             (TOPIC_GNSS, frame.gnss)):
+            self._add(topic, _TOPIC_SCHEMA[topic], ns, {"time_s": t, **_sensor_fields(value)})
+        self._add(TOPIC_PAST, _TOPIC_SCHEMA[TOPIC_PAST], ns, {
+            "time_s": t, "x_m": frame.past_xy_ego[:, 0].tolist(),
+            "y_m": frame.past_xy_ego[:, 1].tolist(), "t_s": frame.past_times_s.tolist()})
+        self._add(TOPIC_FAULTS, _TOPIC_SCHEMA[TOPIC_FAULTS], ns,
+                  {"time_s": t, "active": list(frame.faults_active)})
+        for name, image in sorted((frame.images or {}).items()):
+            self.write_image(camera_topic(name), t, encode_jpeg(image, jpeg_quality),
+                             camera_frame_id(name))
 
     def write_json(self, topic: str, time_s: float, payload: dict[str, Any]) -> None:
         """Any JSON object (decisions, metrics, CAN, IMU) on its own topic."""
