@@ -27,7 +27,7 @@ CONFIGS = {"20": BENCH_DIR / "light_20.yaml", "70": BENCH_DIR / "queues_70.yaml"
 
 
 def _closed_loop(args: tuple[str, int, float]) -> dict[str, Any]:
-    from testbed.loop.episode import run_episode
+    from testbed.loop.episode import TICK_STAGES, run_episode
     from testbed.loop.setup import prepare
 
     path, seed, duration = args
@@ -37,9 +37,9 @@ def _closed_loop(args: tuple[str, int, float]) -> dict[str, Any]:
     ticks = t["ticks"]
     loop_s = t["driver"] + t["copilot"] + t["world"] + t["metrics"]
     n_users = float(np.mean([r.n_others for r in result.ticks]))
-    per_tick = 1e3 * np.array(result.tick_stage_s)  # [ticks, 4] ms
-    stages = {"driver": per_tick[:, 0], "copilot": per_tick[:, 1], "world": per_tick[:, 2],
-              "metrics": per_tick[:, 3], "tick": per_tick.sum(axis=1)}
+    per_tick = 1e3 * np.array(result.tick_stage_s)  # [ticks, stages] ms
+    stages = {name: per_tick[:, i] for i, name in enumerate(TICK_STAGES)}
+    stages["tick"] = per_tick.sum(axis=1)
     return {
         "ticks": ticks, "road_users": n_users,
         "tick_ms": 1e3 * loop_s / ticks,

@@ -32,13 +32,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
     setup = prepare(Path(args.scenario), seed=args.seed,
                     mode=Mode(args.mode) if args.mode else None,
                     backend=Backend(args.backend) if args.backend else None)
-    result = run_episode(setup)
+    out.mkdir(parents=True, exist_ok=True)
+    # The log is written while the episode runs: .episode.mcap.partial until it finished.
+    result = run_episode(setup, log_path=out / "episode.mcap")
     write_outputs(setup, result, out)
     s = result.summary
     print(f"{s['scenario']} seed {s['seed']} ({s['driver_profile']}, {s['manoeuvre']}): "
           f"{s['outcome']}" + (f" with {s['collision_with']}" if s["collision_with"] else "")
           + f", min TTC {s['min_ttc_s']} s, {s['duration_s']} s, {s['distance_m']} m")
-    print(f"results in {out}/ (summary.json, trace.csv, trajectory.png)")
+    print(f"results in {out}/ (summary.json, episode.mcap, trace.csv, trajectory.png)")
     return 0
 
 

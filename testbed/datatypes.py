@@ -367,3 +367,66 @@ class SensorFrame:
             raise ValueError("SensorFrame.past_times_s must be strictly increasing, ending at 0")
         object.__setattr__(self, "past_xy_ego", xy)
         object.__setattr__(self, "past_times_s", times)
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class Prediction:
+    """Where the driver is taking the ego over the next seconds, and how far to trust it.
+
+    Everything is in the ego frame at ``time_s`` (x forward, y left, metres), at the
+    horizons ``horizons_s`` (seconds after ``time_s``, strictly increasing, > 0).
+
+    Attributes:
+        time_s: the tick the prediction was made at.
+        horizons_s: [H] horizons.
+        experts: names of the experts, e.g. ("variational", "odometry"); length E.
+        mean_xy: [E, H, 2] each expert's mean (most likely) future positions.
+        samples_xy: [S, H, 2] samples of the future positions from the arbiter's choice
+            (S may be 0 when no expert is stochastic; then use ``best_xy`` and ``best_error_m``).
+        error_m: [E, H] the confidence estimator's expected L2 error of each expert.
+        chosen: [H] int, the arbiter's expert per horizon (lowest estimated error).
+        uncertain: [H] bool, True where even the chosen expert's estimate is at or above
+            the arbiter's threshold.
+    """
+
+    time_s: float
+    horizons_s: FloatArray
+    experts: tuple[str, ...]
+    mean_xy: FloatArray
+    samples_xy: FloatArray
+    error_m: FloatArray
+    chosen: npt.NDArray[np.int64]
+    uncertain: npt.NDArray[np.bool_]
+
+    def __post_init__(self) -> None:
+        h = np.asarray(self.horizons_s, dtype=np.float64)
+        n_h, n_e = h.shape[0], len(self.experts)
+        checks = ((self.mean_xy, (n_e, n_h, 2), "mean_xy"), (self.error_m, (n_e, n_h), "error_m"),
+                  (self.chosen, (n_h,), "chosen"), (self.uncertain, (n_h,), "uncertain"))
+        for arr, shape, name in checks:
+            if np.shape(arr) != shape:
+                raise ValueError(f"Prediction.{name}: expected shape {list(shape)}, "
+                                 f"got {list(np.shape(arr))}")
+        s = np.asarray(self.samples_xy, dtype=np.float64)
+        if s.ndim != 3 or s.shape[1:] != (n_h, 2):
+            raise ValueError(f"Prediction.samples_xy: expected shape [S, {n_h}, 2], got "
+                             f"{list(s.shape)}")
+        if n_h == 0 or not (np.all(np.isfinite(h)) and h[0] > 0 and np.all(np.diff(h) > 0)):
+            raise ValueError("Prediction.horizons_s must be finite, > 0 and increasing")
+        dtypes: tuple[tuple[str, type[np.generic]], ...] = (
+            ("horizons_s", np.float64), ("mean_xy", np.float64), ("samples_xy", np.float64),
+            ("error_m", np.float64), ("chosen", np.int64), ("uncertain", np.bool_))
+        for name, dtype in dtypes:
+            frozen: npt.NDArray[np.generic] = np.array(getattr(self, name), dtype=dtype)
+            frozen.setflags(write=False)
+            object.__setattr__(self, name, frozen)
+
+    @property
+    def best_xy(self) -> FloatArray:
+        """[H, 2] the chosen expert's mean position at each horizon."""
+        return self.mean_xy[self.chosen, np.arange(len(self.horizons_s))]
+
+    @property
+    def best_error_m(self) -> FloatArray:
+        """[H] the chosen expert's estimated error at each horizon."""
+        return self.error_m[self.chosen, np.arange(len(self.horizons_s))]

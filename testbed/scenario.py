@@ -23,6 +23,9 @@ from pydantic import ConfigDict, TypeAdapter, ValidationError
 
 from testbed.datatypes import Manoeuvre
 from testbed.errors import InputError
+from testbed.sensors.can import CanConfig
+from testbed.sensors.gnss import GnssConfig
+from testbed.sensors.imu import ImuConfig
 
 _STRICT = ConfigDict(extra="forbid")
 
@@ -207,9 +210,19 @@ class DriverConfig:
 
 @dataclass(frozen=True, slots=True)
 class SensorsConfig:
-    """Sensor settings (CAN, IMU, GNSS, cameras); filled by the sensor-suite stage."""
+    """Sensor settings; every field defaults to the documented typical figures.
+
+    Attributes:
+        can: CAN signal resolutions, noise, rate and latency (testbed/sensors/can.py).
+        imu: IMU noise, bias, rate and latency (testbed/sensors/imu.py).
+        gnss: GNSS error model (testbed/sensors/gnss.py).
+        cameras: render the three cameras (off: no images in the log).
+    """
 
     __pydantic_config__ = _STRICT
+    can: CanConfig = field(default_factory=CanConfig)
+    imu: ImuConfig = field(default_factory=ImuConfig)
+    gnss: GnssConfig = field(default_factory=GnssConfig)
     cameras: bool = True
 
 

@@ -347,8 +347,8 @@ def test_unknown_flow_approach_exit_2(tmp_path: Path, cache_dir: Path) -> None:
 # -- good runs -------------------------------------------------------------------------------
 
 def check_outputs(out: Path, seed: int) -> dict[str, object]:
-    assert sorted(p.name for p in out.iterdir()) == ["summary.json", "trace.csv",
-                                                     "trajectory.png"]
+    assert sorted(p.name for p in out.iterdir()) == ["episode.mcap", "summary.json",
+                                                     "trace.csv", "trajectory.png"]
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary) >= SUMMARY_KEYS
     assert summary["seed"] == seed

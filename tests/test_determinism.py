@@ -41,7 +41,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory, cache_dir: Path) -> dict[str,
     return out
 
 
-@pytest.mark.parametrize("name", ["summary.json", "trace.csv"])
+@pytest.mark.parametrize("name", ["summary.json", "trace.csv", "episode.mcap"])
 def test_same_seed_is_byte_identical(runs: dict[str, Path], name: str) -> None:
     a = (runs["a"] / name).read_bytes()
     b = (runs["b"] / name).read_bytes()

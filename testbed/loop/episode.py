@@ -9,10 +9,14 @@ go straight through the powertrain. Later stages plug in through :class:`CoPilot
 from __future__ import annotations
 
 import abc
+import contextlib
+import dataclasses
+import hashlib
 import math
 import platform
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -21,16 +25,21 @@ from testbed.datatypes import (
     AppliedControl,
     DriverInput,
     Outcome,
+    SensorFrame,
     TickRecord,
     WorldState,
 )
 from testbed.drivers import MODELS
+from testbed.logs.writer import TOPIC_META, TOPIC_METRICS, TOPIC_SUMMARY, EpisodeLogWriter
 from testbed.loop.setup import EpisodeSetup
+from testbed.sensors.suite import SensorSuite
 from testbed.sim.dynamics import DEFAULT_VEHICLE, powertrain
 from testbed.sim.geometry import TTC_HORIZON_S, boxes_overlap, time_to_collision
 
 #: A driver is "in a hazardous episode" below this time-to-collision (and on collision).
 HAZARD_TTC_S = 1.0
+#: The stages timed per tick in EpisodeResult.tick_stage_s (logging is timed in total only).
+TICK_STAGES = ("driver", "sensors", "copilot", "world", "metrics")
 _TRACE_EVERY_S = 0.5
 
 
@@ -62,13 +71,36 @@ class EpisodeResult:
     #: wall-clock seconds per stage over the episode's ticks (benchmarks only: never
     #: part of the summary, which must be bit-identical across runs)
     timing: dict[str, float] = field(default_factory=dict)
-    #: wall-clock seconds of each tick's stages, [ticks, 4]: driver, co-pilot, world, metrics
-    tick_stage_s: list[tuple[float, float, float, float]] = field(default_factory=list)
+    #: wall-clock seconds of each tick's stages, [ticks, 5]:
+    #: driver, sensors, co-pilot, world, metrics (TICK_STAGES)
+    tick_stage_s: list[tuple[float, ...]] = field(default_factory=list)
 
 
-def _rngs(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
-    world_ss, driver_ss = np.random.SeedSequence(seed).spawn(2)
-    return np.random.default_rng(world_ss), np.random.default_rng(driver_ss)
+def _rngs(seed: int) -> tuple[np.random.Generator, np.random.Generator, np.random.Generator]:
+    # Children by index: adding the sensors' stream kept the world's and driver's streams.
+    world_ss, driver_ss, sensor_ss = np.random.SeedSequence(seed).spawn(3)
+    return (np.random.default_rng(world_ss), np.random.default_rng(driver_ss),
+            np.random.default_rng(sensor_ss))
+
+
+def episode_meta(setup: EpisodeSetup) -> dict[str, object]:
+    """What the log's /episode/meta records: enough to label samples and rerun it."""
+    sc = setup.scenario
+    # The file's hash rather than its path: a moved checkout logs the same bytes.
+    src = Path(sc.source) if sc.source else None
+    digest = hashlib.sha256(src.read_bytes()).hexdigest() if src and src.is_file() else ""
+    return {"scenario": sc.name, "scenario_sha256": digest, "seed": setup.seed,
+            "backend": str(sc.backend), "mode": str(setup.mode),
+            "intersection": setup.network.name, "manoeuvre": str(setup.route.manoeuvre),
+            "driver_profile": sc.driver.profile, "weather": str(sc.weather.condition),
+            "step_s": sc.step_s, "duration_s": sc.duration_s,
+            "faults": [{"kind": str(f.kind), "onset_s": f.onset_s, "duration_s": f.duration_s}
+                       for f in sc.faults],
+            "sensors": {"can": dataclasses.asdict(sc.sensors.can),
+                        "imu": dataclasses.asdict(sc.sensors.imu),
+                        "gnss": dataclasses.asdict(sc.sensors.gnss),
+                        "cameras": sc.sensors.cameras},
+            "versions": _versions()}
 
 
 def _ttc(world: WorldState) -> float:
@@ -92,6 +124,21 @@ def _collision(world: WorldState) -> str | None:
     return o.ids[int(near[idx[0]])] if len(idx) else None
 
 
+def _log_tick(log: EpisodeLogWriter, state: WorldState, inp: DriverInput,
+              control: AppliedControl, frame: SensorFrame, eyes_on_road: bool, ttc: float
+              ) -> None:
+    """Everything the car logs at one tick, stamped with the tick's time."""
+    t = state.time_s
+    log.write_ego(t, state.ego)
+    log.write_others(t, state.others)
+    log.write_driver(t, inp)
+    log.write_control(t, control)
+    log.write_sensors(frame)
+    log.write_json(TOPIC_METRICS, t, {
+        "time_s": t, "ttc_s": None if math.isinf(ttc) else ttc,
+        "road_users": len(state.others), "eyes_on_road": eyes_on_road})
+
+
 def _versions() -> dict[str, str]:
     from importlib.metadata import version
 
@@ -102,11 +149,39 @@ def _versions() -> dict[str, str]:
     return out
 
 
-def run_episode(setup: EpisodeSetup, copilot: CoPilot | None = None) -> EpisodeResult:
-    """Run one episode to its outcome (goal, collision, off-road or timeout)."""
+def make_sensors(setup: EpisodeSetup, rng: np.random.Generator) -> SensorSuite:
+    """The scenario's sensor suite."""
+    sc = setup.scenario
+    return SensorSuite(rng, sc.step_s, DEFAULT_VEHICLE, can=sc.sensors.can, imu=sc.sensors.imu,
+                       gnss=sc.sensors.gnss, faults=sc.faults)
+
+
+def run_episode(setup: EpisodeSetup, copilot: CoPilot | None = None,
+                log_path: Path | None = None) -> EpisodeResult:
+    """Run one episode to its outcome (goal, collision, off-road or timeout).
+
+    Args:
+        setup: the validated episode.
+        copilot: the co-pilot stages (driver-only pass-through by default).
+        log_path: write the episode's MCAP log here (crash-safe: it is a ``.partial``
+            beside the path until the episode has finished).
+    """
+    with contextlib.ExitStack() as stack:
+        log = None
+        if log_path is not None:
+            log = stack.enter_context(EpisodeLogWriter(Path(log_path)))
+        result = _run(setup, copilot or PassThrough(), log)
+        if log is not None:
+            log.write_json(TOPIC_SUMMARY, result.ticks[-1].time_s if result.ticks else 0.0,
+                           result.summary)
+        return result
+
+
+def _run(setup: EpisodeSetup, copilot: CoPilot, log: EpisodeLogWriter | None
+         ) -> EpisodeResult:
     scenario = setup.scenario
-    copilot = copilot or PassThrough()
-    world_rng, driver_rng = _rngs(setup.seed)
+    world_rng, driver_rng, sensor_rng = _rngs(setup.seed)
+    sensors = make_sensors(setup, sensor_rng)
     world = setup.make_world(world_rng)
     driver = MODELS.get("human")(setup.driver, setup.route, driver_rng, scenario.step_s)
     vp = DEFAULT_VEHICLE
@@ -121,21 +196,30 @@ def run_episode(setup: EpisodeSetup, copilot: CoPilot | None = None) -> EpisodeR
     every = max(1, int(round(_TRACE_EVERY_S / scenario.step_s)))
     path = setup.route.path
     seg = 0
-    timing = dict.fromkeys(("reset", "driver", "copilot", "world", "metrics"), 0.0)
-    per_tick: list[tuple[float, float, float, float]] = []
+    timing = dict.fromkeys(("reset", "driver", "sensors", "copilot", "world", "metrics",
+                            "log"), 0.0)
+    per_tick: list[tuple[float, ...]] = []
     clock = time.perf_counter
     with world:
         t0 = clock()
         state = world.reset()
         timing["reset"] = clock() - t0
+        ttc = _ttc(state)
         for k in range(n_ticks):
             t0 = clock()
             inp = driver.act(state)
             eyes_off_ticks += not driver.eyes_on_road
             raw = powertrain(inp, state.ego.speed_mps, vp)
+            ts = clock()
+            frame = sensors.measure(state, inp)
             t1 = clock()
             control = copilot.correct(state, inp, raw)
             t2 = clock()
+            if log is not None:
+                if k == 0:
+                    log.write_json(TOPIC_META, state.time_s, episode_meta(setup))
+                _log_tick(log, state, inp, control, frame, driver.eyes_on_road, ttc)
+            tl = clock()
             prev = state.ego
             state = world.step(control)
             t3 = clock()
@@ -160,11 +244,13 @@ def run_episode(setup: EpisodeSetup, copilot: CoPilot | None = None) -> EpisodeR
             s, _, seg = path.project(state.ego.x_m, state.ego.y_m, seg - 2, seg + 40)
             done = s + 0.5 * state.ego.length_m >= setup.route.goal_s
             t4 = clock()
-            timing["driver"] += t1 - t0
+            timing["driver"] += ts - t0
+            timing["sensors"] += t1 - ts
             timing["copilot"] += t2 - t1
-            timing["world"] += t3 - t2
+            timing["log"] += tl - t2
+            timing["world"] += t3 - tl
             timing["metrics"] += t4 - t3
-            per_tick.append((t1 - t0, t2 - t1, t3 - t2, t4 - t3))
+            per_tick.append((ts - t0, t1 - ts, t2 - t1, t3 - tl, t4 - t3))
             if done:
                 outcome = Outcome.GOAL
                 break

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from enum import StrEnum
 
 import numpy as np
+from pydantic import ConfigDict
 
 from testbed.datatypes import CanFrame, DriverInput, EgoState
 
@@ -70,6 +71,8 @@ class CanConfig:
             every tick, below it the last value is held.
         latency_s: transport delay, rounded to whole ticks.
     """
+
+    __pydantic_config__ = ConfigDict(extra="forbid")  # scenario files: unknown key = error
 
     steering_resolution_rad: float = STEERING_RESOLUTION_RAD
     pedal_resolution: float = PEDAL_RESOLUTION

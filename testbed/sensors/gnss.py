@@ -17,6 +17,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from pydantic import ConfigDict
 
 from testbed.datatypes import EgoState, GnssFrame
 
@@ -39,6 +40,8 @@ class GnssConfig:
         rate_hz: fix rate; below the tick rate the last fix is held.
         latency_s: fix latency, rounded to whole ticks.
     """
+
+    __pydantic_config__ = ConfigDict(extra="forbid")  # scenario files: unknown key = error
 
     cep_m: float = 1.5
     heading_noise_std_rad: float = math.radians(1.0)

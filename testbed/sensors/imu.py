@@ -25,6 +25,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from pydantic import ConfigDict
 
 from testbed.datatypes import EgoState, ImuFrame
 
@@ -44,6 +45,8 @@ class ImuConfig:
         rate_hz: update rate (sampled at the tick when at or above the tick rate).
         latency_s: output delay, rounded to whole ticks (MEMS filters: a few ms, so 0).
     """
+
+    __pydantic_config__ = ConfigDict(extra="forbid")  # scenario files: unknown key = error
 
     gyro_noise_density_radps_rthz: float = math.radians(0.015)
     accel_noise_density_mps2_rthz: float = 200e-6 * G_MPS2
