@@ -296,3 +296,14 @@ def test_value_error_field_attribute_is_the_dotted_path(tmp_path: Path, text: st
 def test_unsupported_yaml_value_names_the_field(tmp_path: Path) -> None:
     path = write(tmp_path, BASE + "description: 2024-05-01\n")
     assert_names(load_error(path), path, "description")
+
+
+def test_readme_scenario_example_is_valid() -> None:
+    # the documented example must stay a valid scenario file
+    readme = (REPO / "README.md").read_text()
+    block = readme.split("```yaml\n", 1)[1].split("```", 1)[0]
+    from testbed.scenario import scenario_from_mapping
+
+    sc = scenario_from_mapping(yaml.safe_load(block), "README.md")
+    assert sc.faults
+    assert sc.sensors.gnss.cep_m == 1.5
