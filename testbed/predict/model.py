@@ -1,0 +1,290 @@
+"""The trajectory model as one object: features, both networks, experts, arbiter, file format.
+
+A :class:`TrajectoryModel` holds the variational predictor and the confidence estimator
+with the :class:`ModelSpec` they were trained for, turns sensor data into network inputs
+(the same function for training arrays and for one online :class:`SensorFrame`), and
+``predict`` gives the loop a :class:`~testbed.datatypes.Prediction`.
+
+Experts, in this order everywhere (``EXPERTS``): 0 the variational predictor (mean of its
+mixture), 1 the odometry expert (CTRV from IMU speed and yaw rate).
+
+Missing sensor values (a CAN dropout or an invalid IMU frame gives NaN) are imputed with
+the training mean of that feature before normalisation, i.e. they enter the network as
+"typical"; the odometry expert then falls back to the wheel speed and a zero yaw rate.
+
+Model files are ``torch.save`` dictionaries of tensors and plain values, loaded with
+``weights_only=True``: loading never runs code from the file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+import torch
+
+from testbed.datatypes import Prediction, SensorFrame
+from testbed.errors import InputError
+from testbed.predict.arbiter import UNCERTAIN_THRESHOLD_M, choose_experts
+from testbed.predict.basis import PolynomialBasis
+from testbed.predict.batch import CAMERAS, PredictorInputs
+from testbed.predict.mixture import component_std, mixture_moments, positive_weights
+from testbed.predict.networks import (
+    ALL_CHILDREN,
+    Child,
+    ConfidenceEstimator,
+    NetworkConfig,
+    VariationalPredictor,
+)
+from testbed.predict.odometry import ctrv_positions
+
+FloatArray = npt.NDArray[np.float64]
+EXPERTS = ("variational", "odometry")
+FORMAT = "testbed-trajectory-model"
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True, slots=True)
+class ModelSpec:
+    """What a model predicts from what.
+
+    Attributes:
+        past_degree: Legendre degree of the past-trajectory basis (the paper: 2).
+        future_degree: degree of the future basis; a 3 s turn needs more than 2.
+        past_s, horizon_s: past window and prediction horizon.
+        step_s: spacing of the horizons at which trajectories are evaluated.
+        components: K, mixture components.
+        image_size: (width, height) each camera is resized to before the CNN.
+        threshold_m: the arbiter's "uncertain" level.
+        samples: trajectory samples drawn per online prediction.
+        network: architecture shared by both networks (its past_dim is set from the spec).
+    """
+
+    past_degree: int = 2
+    future_degree: int = 4
+    past_s: float = 3.0
+    horizon_s: float = 3.0
+    step_s: float = 0.1
+    components: int = 3
+    image_size: tuple[int, int] = (64, 48)
+    threshold_m: float = UNCERTAIN_THRESHOLD_M
+    samples: int = 32
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+
+    def __post_init__(self) -> None:
+        if self.past_degree < 0 or self.future_degree < 0 or self.components < 1:
+            raise ValueError("ModelSpec: degrees must be >= 0 and components >= 1")
+        for name in ("past_s", "horizon_s", "step_s", "threshold_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"ModelSpec.{name} must be > 0, got {v}")
+        if min(self.image_size) < 8:
+            raise ValueError(f"ModelSpec.image_size must be at least 8x8, got {self.image_size}")
+        net = dataclasses.replace(self.network, past_dim=(self.past_degree + 1) * 2)
+        object.__setattr__(self, "network", net)
+        object.__setattr__(self, "image_size", tuple(int(v) for v in self.image_size))
+
+    @property
+    def horizons_s(self) -> FloatArray:
+        """[H] evaluation horizons step_s, 2 step_s, ..., horizon_s."""
+        n = round(self.horizon_s / self.step_s)
+        return self.step_s * np.arange(1, n + 1, dtype=np.float64)
+
+    @property
+    def past_basis(self) -> PolynomialBasis:
+        return PolynomialBasis(self.past_degree, self.past_s, start_s=-self.past_s)
+
+    @property
+    def future_basis(self) -> PolynomialBasis:
+        return PolynomialBasis(self.future_degree, self.horizon_s)
+
+    @property
+    def future_dim(self) -> int:
+        return (self.future_degree + 1) * 2
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["network"]["children"] = [str(c) for c in self.network.children]
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ModelSpec:
+        d = dict(d)
+        net = dict(d.pop("network"))
+        for key in ("image_channels", "trunk_widths", "children"):
+            net[key] = tuple(net[key])
+        return cls(**{**d, "image_size": tuple(d["image_size"]),
+                      "network": NetworkConfig(**net)})
+
+
+def resize_images(images: npt.NDArray[np.uint8], size: tuple[int, int]) -> npt.NDArray[np.uint8]:
+    """[..., H, W, 3] uint8 camera images resized to (width, height) (area averaging)."""
+    h, w = images.shape[-3:-1]
+    if (w, h) == size:
+        return images
+    flat = images.reshape(-1, h, w, 3)
+    out = np.stack([cv2.resize(im, size, interpolation=cv2.INTER_AREA) for im in flat])
+    return np.asarray(out, dtype=np.uint8).reshape(*images.shape[:-3], size[1], size[0], 3)
+
+
+def past_coefficients(spec: ModelSpec, past_xy: npt.ArrayLike, past_t: npt.ArrayLike
+                      ) -> FloatArray:
+    """[B, P] past-trajectory coefficients of past_xy [B, N, 2] at times past_t [N] (<= 0)."""
+    xy = np.asarray(past_xy, dtype=np.float64)
+    coeffs = spec.past_basis.project_batch(np.asarray(past_t, dtype=np.float64), xy)
+    return coeffs.reshape(xy.shape[0], -1)
+
+
+def _first_line(err: BaseException) -> str:
+    lines = str(err).splitlines()
+    return lines[0][:200] if lines else type(err).__name__
+
+
+class TrajectoryModel:
+    """The variational predictor, the confidence estimator and their spec."""
+
+    def __init__(self, spec: ModelSpec | None = None, experts_children: tuple[Child, ...]
+                 = ALL_CHILDREN, meta: dict[str, Any] | None = None) -> None:
+        self.spec = spec or ModelSpec()
+        net = dataclasses.replace(self.spec.network, children=experts_children)
+        self.predictor = VariationalPredictor(net, self.spec.components, self.spec.future_dim)
+        self.estimator = ConfidenceEstimator(self.spec.network, experts=len(EXPERTS))
+        self.meta: dict[str, Any] = dict(meta or {})
+        self._horizons = torch.as_tensor(self.spec.horizons_s)
+        self._future_matrix = torch.as_tensor(
+            self.spec.future_basis.matrix(self.spec.horizons_s))  # [H, degree + 1]
+
+    # -- features ---------------------------------------------------------------------------
+    def inputs(self, past_coeffs: npt.ArrayLike, can: npt.ArrayLike, imu: npt.ArrayLike,
+               images: npt.NDArray[np.uint8]) -> PredictorInputs:
+        """Network inputs from arrays: past_coeffs [B, P], can [B, 2] (steering wheel
+        angle, gas), imu [B, 2] (yaw rate, speed), images [B, 3, H, W, 3] uint8 RGB.
+        NaN in can/imu is replaced by the predictor's training mean of that feature."""
+        can_t = torch.as_tensor(np.asarray(can, dtype=np.float32))
+        imu_t = torch.as_tensor(np.asarray(imu, dtype=np.float32))
+        bb = self.predictor.backbone
+        can_t = torch.where(torch.isnan(can_t), bb.norm_can.mean.float(), can_t)
+        imu_t = torch.where(torch.isnan(imu_t), bb.norm_imu.mean.float(), imu_t)
+        imgs = resize_images(np.asarray(images, dtype=np.uint8), self.spec.image_size)
+        img_t = torch.from_numpy(np.ascontiguousarray(imgs)).permute(0, 1, 4, 2, 3)  # [B,3,C,H,W]
+        return PredictorInputs(torch.as_tensor(np.asarray(past_coeffs, dtype=np.float32)),
+                               can_t, imu_t, img_t)
+
+    def frame_inputs(self, frame: SensorFrame) -> PredictorInputs:
+        """Inputs of one online sensor frame (batch of 1)."""
+        past = past_coefficients(self.spec, frame.past_xy_ego[None], frame.past_times_s)
+        can = [[frame.can.steering_wheel_angle_rad, frame.can.gas]]
+        imu = [[frame.imu.yaw_rate_radps, frame.imu.speed_mps]]
+        w, h = self.spec.image_size
+        if frame.images:
+            imgs = np.stack([frame.images[c] for c in CAMERAS])[None]
+        else:  # no cameras: black frames, which the network has seen as blackouts
+            imgs = np.zeros((1, len(CAMERAS), h, w, 3), dtype=np.uint8)
+        return self.inputs(past, can, imu, imgs)
+
+    # -- experts ----------------------------------------------------------------------------
+    def positions(self, coeffs: torch.Tensor) -> torch.Tensor:
+        """[..., H, 2] positions at the horizons of future coefficients [..., D]."""
+        c = coeffs.reshape(*coeffs.shape[:-1], self.spec.future_degree + 1, 2)
+        return torch.einsum("hk,...kd->...hd", self._future_matrix.to(c), c)
+
+    def variational_mean(self, inputs: PredictorInputs) -> torch.Tensor:
+        """[B, H, 2] the mixture's mean trajectory."""
+        mean, _ = mixture_moments(*self.predictor(inputs))
+        return self.positions(mean)
+
+    def odometry(self, speed_mps: npt.ArrayLike, yaw_rate_radps: npt.ArrayLike
+                 ) -> FloatArray:
+        """[B, H, 2] CTRV positions at the horizons."""
+        return ctrv_positions(speed_mps, yaw_rate_radps, self.spec.horizons_s)
+
+    # -- online -----------------------------------------------------------------------------
+    def eval(self) -> TrajectoryModel:
+        self.predictor.eval()
+        self.estimator.eval()
+        return self
+
+    @torch.no_grad()
+    def predict(self, frame: SensorFrame, generator: torch.Generator | None = None
+                ) -> Prediction:
+        """Both experts, the estimator's error curves and the arbiter's choice."""
+        self.eval()
+        inputs = self.frame_inputs(frame)
+        raw_w, means, log_std = self.predictor(inputs)
+        mean, _ = mixture_moments(raw_w, means, log_std)
+        var_xy = self.positions(mean)[0].double().numpy()  # [H, 2]
+        speed = frame.imu.speed_mps if frame.imu.valid else frame.can.wheel_speed_mps
+        yaw = frame.imu.yaw_rate_radps if frame.imu.valid else 0.0
+        speed = speed if math.isfinite(speed) else 0.0
+        odo_xy = self.odometry([speed], [yaw])[0]  # [H, 2]
+        coeffs = self.estimator(inputs)[0].double().numpy()  # [E, 3]
+        choice = choose_experts(coeffs, self.spec.horizons_s, self.spec.threshold_m)
+        errors = np.maximum(coeffs @ np.stack([np.ones_like(self.spec.horizons_s),
+                                               self.spec.horizons_s,
+                                               self.spec.horizons_s ** 2]), 0.0)  # [E, H]
+        samples = self._samples(raw_w, means, log_std, generator)  # [S, H, 2]
+        return Prediction(frame.time_s, self.spec.horizons_s, EXPERTS,
+                          np.stack([var_xy, odo_xy]), samples, errors,
+                          choice.expert_index, choice.uncertain)
+
+    def _samples(self, raw_w: torch.Tensor, means: torch.Tensor, log_std: torch.Tensor,
+                 generator: torch.Generator | None) -> FloatArray:
+        s = self.spec.samples
+        if s == 0:
+            return np.zeros((0, len(self.spec.horizons_s), 2))
+        w = positive_weights(raw_w)[0]
+        k = torch.multinomial(w / w.sum(), s, replacement=True, generator=generator)  # [S]
+        eps = torch.randn(s, means.shape[-1], generator=generator, dtype=means.dtype)
+        coeffs = means[0, k] + component_std(log_std)[0, k] * eps  # [S, D]
+        return self.positions(coeffs).double().numpy()
+
+    # -- files ------------------------------------------------------------------------------
+    def save(self, path: Path) -> None:
+        """Writes the model atomically (temp file, fsync, rename)."""
+        path = Path(path)
+        payload = {"format": FORMAT, "version": FORMAT_VERSION, "spec": self.spec.to_dict(),
+                   "predictor_children": [str(c) for c in
+                                          self.predictor.backbone.config.children],
+                   "predictor": self.predictor.state_dict(),
+                   "estimator": self.estimator.state_dict(), "meta": self.meta}
+        tmp = path.with_name(f".{path.name}.tmp")
+        with open(tmp, "wb") as fh:
+            torch.save(payload, fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        tmp.replace(path)
+
+    @classmethod
+    def load(cls, path: Path) -> TrajectoryModel:
+        """Reads a model file. Raises InputError naming the file for anything wrong."""
+        path = Path(path)
+        if not path.is_file():
+            raise InputError(str(path), "", "model file not found")
+        try:
+            payload = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as err:  # torch raises many kinds for a corrupt or foreign file
+            raise InputError(str(path), "", f"not a testbed model file ({type(err).__name__}:"
+                                            f" {_first_line(err)})") from None
+        if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+            raise InputError(str(path), "format", f"not a {FORMAT} file")
+        if payload.get("version") != FORMAT_VERSION:
+            raise InputError(str(path), "version", f"model format version "
+                                                   f"{payload.get('version')!r}; this testbed "
+                                                   f"reads version {FORMAT_VERSION}")
+        try:
+            spec = ModelSpec.from_dict(payload["spec"])
+            children = tuple(Child(c) for c in payload["predictor_children"])
+            model = cls(spec, children, payload.get("meta", {}))
+            model.predictor.load_state_dict(payload["predictor"])
+            model.estimator.load_state_dict(payload["estimator"])
+        except (KeyError, TypeError, ValueError, RuntimeError) as err:
+            raise InputError(str(path), "", f"model file does not match its spec: "
+                                            f"{_first_line(err)}") from None
+        return model.eval()
