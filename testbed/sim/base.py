@@ -7,6 +7,7 @@ from types import TracebackType
 
 from testbed.datatypes import AppliedControl, EgoState, WorldState
 from testbed.registry import Registry
+from testbed.sim.mapgeometry import MapGeometry
 from testbed.sim.route import EgoRoute
 
 
@@ -35,6 +36,11 @@ class World(abc.ABC):
     @abc.abstractmethod
     def ego(self) -> EgoState:
         """The ego's current state."""
+
+    @property
+    @abc.abstractmethod
+    def geometry(self) -> MapGeometry:
+        """The drawable map (static; available before ``reset``)."""
 
     def __enter__(self) -> World:
         return self

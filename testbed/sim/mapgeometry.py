@@ -60,12 +60,16 @@ class MapGeometry:
     """The drawable map.
 
     Attributes:
-        road: asphalt polygons ([N, 2] each): lanes, junction areas.
+        road: asphalt polygons ([N, 2] each): lanes, junction areas. Filled even-odd in
+            one pass, so they must not overlap (a ring inside another is a hole).
         markings: lane borders and centre lines.
         stop_lines: [2, 2] segments across the lanes that end at a junction.
         crosswalks: [4, 2] quadrilaterals (zebra stripes are drawn across them).
         curbs: [N, 2] polylines of the road's outer edges.
         signal_heads: traffic-light heads.
+        sidewalks: pavement polygons beside the road ([N, 2] rings, filled even-odd, so a
+            ring inside another is a hole); drawn under the road.
+        give_way_lines: [2, 2] segments across lanes that yield, drawn dashed.
         bounds: (xmin, ymin, xmax, ymax) of everything above.
     """
 
@@ -75,10 +79,13 @@ class MapGeometry:
     crosswalks: tuple[FloatArray, ...] = ()
     curbs: tuple[FloatArray, ...] = ()
     signal_heads: tuple[SignalHead, ...] = ()
+    sidewalks: tuple[FloatArray, ...] = ()
+    give_way_lines: tuple[FloatArray, ...] = ()
     bounds: tuple[float, float, float, float] = field(init=False)
 
     def __post_init__(self) -> None:
-        pts = [p for group in (self.road, self.stop_lines, self.crosswalks, self.curbs)
+        pts = [p for group in (self.road, self.stop_lines, self.crosswalks, self.curbs,
+                                      self.sidewalks, self.give_way_lines)
                for p in group] + [m.xy_m for m in self.markings]
         for p in pts:
             if p.ndim != 2 or p.shape[1] != 2 or not np.all(np.isfinite(p)):

@@ -39,8 +39,10 @@ from testbed.errors import SimulationAlreadyRunning, SimulationError
 from testbed.scenario import Scenario
 from testbed.sim.base import BACKENDS, World
 from testbed.sim.dynamics import DEFAULT_VEHICLE, VehicleParams, step_bicycle
+from testbed.sim.mapgeometry import MapGeometry
 from testbed.sim.network import BuiltNetwork, validate_net_file
 from testbed.sim.route import EgoRoute
+from testbed.sim.sumo_map import sumo_map_geometry
 from testbed.sim.traffic import EGO_TYPE, background_flows, write_route_file
 
 EGO_ID = "ego"
@@ -92,6 +94,10 @@ class SumoWorld(World):
         if self._ego is None:
             raise SimulationError("the world has not been reset")
         return self._ego
+
+    @property
+    def geometry(self) -> MapGeometry:
+        return sumo_map_geometry(self.network.net_file)
 
     # -- lifecycle -----------------------------------------------------------------
     def _start_sumo(self) -> None:

@@ -1,0 +1,222 @@
+"""The 3-D things in a camera's view: road users and signal heads as shaded boxes.
+
+Every object is one or more boxes (a car: body and a glass cabin; a truck: one tall box; a
+signal: pole, housing and, over a lane, a mast arm), plus lamps (discs on a face: head
+and tail lights, signal lamps). Box faces are shaded by Lambert's law against the
+preset's sun plus its ambient light; at night a box in the ego's low beams is lit on the
+faces turned towards it. Colours are deterministic per road-user id (CRC-32).
+"""
+
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from testbed.datatypes import FloatArray, VehicleSignal, WorldState
+from testbed.sensors.lighting import Lighting
+from testbed.sim.mapgeometry import SignalHead
+
+#: Face order of every box; FACES[f] are corner indices (corners 0-3 bottom: front-left,
+#: front-right, rear-right, rear-left; 4-7 the same on top).
+FACES = np.array([[0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6], [3, 0, 4, 7], [4, 5, 6, 7]])
+FRONT, RIGHT, REAR, LEFT, TOP = range(5)
+
+#: kind -> (body height, cabin: True for a car-like glass house on top), metres
+_SHAPES = {"passenger": (0.9, True), "truck": (3.3, False), "bus": (3.1, False),
+           "motorcycle": (1.35, False), "bicycle": (1.6, False), "pedestrian": (1.75, False)}
+_PALETTE = np.array([(225, 226, 228), (168, 170, 175), (34, 36, 40), (150, 24, 28),
+                     (30, 60, 130), (88, 92, 98), (210, 200, 180), (20, 90, 60),
+                     (190, 120, 30), (120, 20, 60)], dtype=np.float64)
+_GLASS = np.array([34.0, 44.0, 56.0])
+_TRUCK = np.array([(200, 200, 196), (180, 40, 30), (40, 80, 150), (230, 180, 40)], float)
+LAMP_COLOURS = {"r": (255, 40, 28), "y": (255, 168, 0), "g": (60, 255, 130)}
+_HEAD_DARK = (38, 36, 34)
+
+
+@dataclass(frozen=True, slots=True)
+class Boxes:
+    """Boxes in the map frame (struct of arrays over B boxes).
+
+    Attributes:
+        xy_m: [B, 2] footprint centres; heading_rad: [B]; length_m, width_m: [B].
+        z0_m, z1_m: [B] bottom and top heights.
+        colour: [B, 5, 3] unshaded RGB per face (FACES order).
+        owner: [B] object index (boxes of one object are drawn together, in order).
+    """
+
+    xy_m: FloatArray
+    heading_rad: FloatArray
+    length_m: FloatArray
+    width_m: FloatArray
+    z0_m: FloatArray
+    z1_m: FloatArray
+    colour: FloatArray
+    owner: npt.NDArray[np.int64]
+
+    def corners(self) -> FloatArray:
+        """[B, 8, 3] corners in the map frame."""
+        c, s = np.cos(self.heading_rad)[:, None], np.sin(self.heading_rad)[:, None]
+        sx = np.array([1.0, 1.0, -1.0, -1.0]) * 0.5 * self.length_m[:, None]
+        sy = np.array([1.0, -1.0, -1.0, 1.0]) * 0.5 * self.width_m[:, None]
+        x = self.xy_m[:, :1] + c * sx - s * sy
+        y = self.xy_m[:, 1:] + s * sx + c * sy
+        xy = np.concatenate([np.stack([x, y], -1)] * 2, axis=1)  # [B, 8, 2]
+        z = np.concatenate([np.repeat(self.z0_m[:, None], 4, 1),
+                            np.repeat(self.z1_m[:, None], 4, 1)], axis=1)
+        out: FloatArray = np.concatenate([xy, z[..., None]], axis=2)
+        return out
+
+    def normals(self) -> FloatArray:
+        """[B, 5, 3] outward face normals."""
+        c, s = np.cos(self.heading_rad), np.sin(self.heading_rad)
+        z, o = np.zeros_like(c), np.ones_like(c)
+        out: FloatArray = np.stack([np.stack([c, s, z], -1), np.stack([s, -c, z], -1),
+                                    np.stack([-c, -s, z], -1), np.stack([-s, c, z], -1),
+                                    np.stack([z, z, o], -1)], axis=1)
+        return out
+
+
+def concat(parts: list[Boxes]) -> Boxes:
+    return Boxes(*(np.concatenate([getattr(p, f) for p in parts])
+                   for f in Boxes.__slots__))
+
+
+class Scenery:
+    """Builds the boxes and lamps of one world state.
+
+    Args:
+        heads: the map's signal heads (static).
+        light: the lighting preset.
+    """
+
+    def __init__(self, heads: tuple[SignalHead, ...], light: Lighting) -> None:
+        self.light = light
+        self.heads = heads
+        self._colours: dict[str, FloatArray] = {}
+        n = len(heads)
+        xy = np.array([h.xy_m for h in heads], float).reshape(n, 2)
+        face = np.array([h.facing_rad for h in heads], float)
+        hz = np.array([h.height_m for h in heads], float)
+        grey, dark = np.array([110.0, 112, 110]), np.array(_HEAD_DARK, float)
+        over = hz > 4.5
+        # Mast arms reach 3.5 m to the right of the approaching driver (left of the head
+        # as it faces them), from the head outwards.
+        arm_dir = np.stack([-np.sin(face), np.cos(face)], 1)
+        boxes = [
+            _static(xy, face, 0.3, 0.42, hz - 0.55, hz + 0.55, dark, np.arange(n)),
+            _static(xy[~over], face[~over], 0.14, 0.14, np.zeros((~over).sum()),
+                    hz[~over] - 0.55, grey, np.flatnonzero(~over)),
+            _static(xy[over] + 1.9 * arm_dir[over], face[over] + np.pi / 2, 3.5, 0.12,
+                    hz[over] + 0.45, hz[over] + 0.6, grey, np.flatnonzero(over)),
+        ]
+        self.head_boxes = concat(boxes)
+        f = np.stack([np.cos(face), np.sin(face)], 1)
+        self.head_lamp_xyz = np.stack([  # [n, 3 lamps (r, y, g), 3]
+            np.concatenate([xy + 0.16 * f, (hz + dz)[:, None]], 1) for dz in (0.33, 0.0, -0.33)],
+            axis=1)
+
+    def user_colour(self, uid: str, kind: str) -> FloatArray:
+        col = self._colours.get(uid)
+        if col is None:
+            pal = _TRUCK if kind in ("truck", "bus") else _PALETTE
+            col = pal[zlib.crc32(uid.encode()) % len(pal)]
+            self._colours[uid] = col
+        return col
+
+    def user_boxes(self, world: WorldState, keep: npt.NDArray[np.int64]) -> Boxes:
+        """Boxes of the road users ``keep`` (indices into ``world.others``)."""
+        o = world.others
+        kinds = [o.kinds[i] for i in keep.tolist()]
+        shapes = [_SHAPES.get(k, _SHAPES["passenger"]) for k in kinds]
+        body_h = np.array([s[0] for s in shapes])
+        cabin = np.array([s[1] for s in shapes], dtype=bool)
+        base = np.array([self.user_colour(o.ids[i], k) for i, k in zip(keep.tolist(), kinds,
+                                                                          strict=True)])
+        base = base.reshape(-1, 3)
+        xy, hd = o.xy_m[keep], o.heading_rad[keep]
+        ln, wd = o.length_m[keep], o.width_m[keep]
+        n = len(keep)
+        body = Boxes(xy, hd, ln, wd, np.full(n, 0.12), body_h,
+                     np.repeat(base[:, None], 5, 1), np.arange(n))
+        c = np.flatnonzero(cabin)
+        back = np.stack([np.cos(hd[c]), np.sin(hd[c])], 1) * (0.1 * ln[c])[:, None]
+        glass = np.repeat(np.repeat(_GLASS[None], 5, 0)[None], len(c), 0)
+        glass[:, TOP] = 0.8 * base[c]
+        cab = Boxes(xy[c] - back, hd[c], 0.52 * ln[c], 0.9 * wd[c], body_h[c],
+                    body_h[c] + 0.55, glass, c)
+        return concat([body, cab])
+
+    def user_lamps(self, world: WorldState, keep: npt.NDArray[np.int64]
+                   ) -> tuple[FloatArray, FloatArray, npt.NDArray[np.int64],
+                              npt.NDArray[np.int64]]:
+        """Head and tail lamps: ([L, 3] positions, [L, 3] colours, [L] owner, [L] face)."""
+        o = world.others
+        n = len(keep)
+        braking = (o.signals[keep] & VehicleSignal.BRAKE_LIGHT) != 0
+        night = self.light.night
+        if not night and not braking.any():
+            z3 = np.zeros((0, 3))
+            zi = np.zeros(0, np.int64)
+            return z3, z3, zi, zi
+        xy, hd = o.xy_m[keep], o.heading_rad[keep]
+        c, s = np.cos(hd), np.sin(hd)
+        ln, wd = o.length_m[keep], o.width_m[keep]
+        out_p, out_c, out_o, out_f = [], [], [], []
+        for sign, face, z, sel, col in (
+                (1.0, FRONT, 0.65, np.full(n, night), (255.0, 246, 214)),
+                (-1.0, REAR, 0.8, braking | night, (255.0, 30, 20))):
+            idx = np.flatnonzero(sel)
+            for side in (1.0, -1.0):
+                lat = side * np.maximum(0.5 * wd[idx] - 0.25, 0.0)
+                fx = sign * (0.5 * ln[idx] + 0.02)
+                px = xy[idx, 0] + c[idx] * fx - s[idx] * lat
+                py = xy[idx, 1] + s[idx] * fx + c[idx] * lat
+                out_p.append(np.stack([px, py, np.full(len(idx), z)], 1))
+                dim = np.where(braking[idx] | (face == FRONT), 1.0, 0.55)[:, None]
+                out_c.append(dim * np.array(col)[None])
+                out_o.append(idx)
+                out_f.append(np.full(len(idx), face))
+        return (np.concatenate(out_p), np.concatenate(out_c), np.concatenate(out_o),
+                np.concatenate(out_f))
+
+    def shade(self, boxes: Boxes, ego_xy: FloatArray, ego_heading: float) -> FloatArray:
+        """[B, 5, 3] lit face colours."""
+        lt = self.light
+        n = boxes.normals()  # [B, 5, 3]
+        lam = np.maximum(n @ lt.sun_dir, 0.0)[..., None]  # [B, 5, 1]
+        k = lt.ambient + lt.sun * lam * np.array(lt.sun_tint)
+        k = k + 0.08 * (n[..., 2:3] > 0.5)  # sky light on roofs
+        if lt.night:
+            c, s = np.cos(ego_heading), np.sin(ego_heading)
+            d = boxes.xy_m - ego_xy
+            fx, fy = c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]
+            beam = np.where((fx > 2.0) & (np.abs(fy) < 0.35 * fx + 1.5),
+                            np.clip(14.0 / np.maximum(fx, 1.0), 0.0, 1.2) *
+                            np.clip((60.0 - fx) / 20.0, 0.0, 1.0), 0.0)
+            towards = np.maximum(-(n[..., 0] * c + n[..., 1] * s), 0.0)  # faces the ego
+            k = k + (beam[:, None] * (0.25 + 0.75 * towards))[..., None]
+        out: FloatArray = np.clip(boxes.colour * k, 0.0, 255.0)
+        return out
+
+
+def _static(xy: FloatArray, heading: FloatArray, length: float, width: float,
+            z0: FloatArray, z1: FloatArray, colour: FloatArray,
+            owner: npt.NDArray[np.int64]) -> Boxes:
+    n = len(xy)
+    return Boxes(xy.reshape(n, 2), heading, np.full(n, length), np.full(n, width),
+                 np.broadcast_to(z0, (n,)).astype(float), np.asarray(z1, float),
+                 np.broadcast_to(colour, (n, 5, 3)).astype(float), owner.astype(np.int64))
+
+
+def lamp_state(char: str) -> str:
+    """SUMO signal character -> which lamp is lit: 'r', 'y', 'g', or '' (dark)."""
+    if char in "Gg":
+        return "g"
+    if char in "yY":
+        return "y"
+    if char in "rRsu":
+        return "r"
+    return ""
