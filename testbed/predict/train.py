@@ -172,7 +172,7 @@ def prepare_split(spec: ModelSpec, arrays: TrainingArrays, chunk: int = 4096) ->
         torch.as_tensor(np.asarray(arrays.future_xy, dtype=np.float32)))
 
 
-def _impute(model: TrajectoryModel, inputs: PredictorInputs) -> PredictorInputs:
+def impute_missing(model: TrajectoryModel, inputs: PredictorInputs) -> PredictorInputs:
     bb = model.predictor.backbone
     return inputs._replace(
         can=torch.where(torch.isnan(inputs.can), bb.norm_can.mean.float(), inputs.can),
@@ -262,7 +262,7 @@ def _epochs(model: TrajectoryModel, net: torch.nn.Module, loss_fn: Loss, train: 
             if len(idx) < 2:  # batch norm needs two samples
                 continue
             inputs, target, future = train.batch(idx)
-            loss = loss_fn(model, _impute(model, inputs), target, future).mean()
+            loss = loss_fn(model, impute_missing(model, inputs), target, future).mean()
             opt.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
@@ -299,7 +299,7 @@ def evaluate_loss(model: TrajectoryModel, net: torch.nn.Module, loss_fn: Loss, d
     for lo in range(0, n, batch_size):
         idx = torch.arange(lo, min(n, lo + batch_size))
         inputs, target, future = data.batch(idx)
-        total += float(loss_fn(model, _impute(model, inputs), target, future).sum())
+        total += float(loss_fn(model, impute_missing(model, inputs), target, future).sum())
     return total / max(n, 1)
 
 
@@ -312,7 +312,7 @@ def mean_nll(model: TrajectoryModel, data: Prepared, batch_size: int = 1024) -> 
     for lo in range(0, n, batch_size):
         idx = torch.arange(lo, min(n, lo + batch_size))
         inputs, target, _ = data.batch(idx)
-        raw_w, means, log_std = model.predictor(_impute(model, inputs))
+        raw_w, means, log_std = model.predictor(impute_missing(model, inputs))
         total += float(gmm_nll(raw_w, means, log_std, target).sum())
     return total / max(n, 1)
 
