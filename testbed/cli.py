@@ -64,6 +64,27 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_dataset(args: argparse.Namespace) -> int:
+    from testbed.logs.dataset import build_dataset
+    from testbed.logs.dataset_cut import CutOptions
+
+    size = None
+    if args.image_size:
+        w, sep, h = args.image_size.lower().partition("x")
+        if not (sep and w.isdigit() and h.isdigit() and int(w) > 0 and int(h) > 0):
+            raise InputError("--image-size", "", f"expected WxH, e.g. 128x96, got "
+                                                 f"{args.image_size!r}")
+        size = (int(w), int(h))
+    if not args.every_s > 0:
+        raise InputError("--every-s", "", f"must be positive, got {args.every_s}")
+    manifest = build_dataset(Path(args.source), Path(args.out), options=CutOptions(
+        every_s=args.every_s, images=not args.no_images, image_size=size),
+        shard_size=args.shard_size, workers=args.workers, overwrite=args.overwrite)
+    print(f"{manifest['samples']} samples from {len(manifest['sources'])} logs in "
+          f"{len(manifest['shards'])} shards: {args.out}/manifest.json")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="testbed", description=__doc__.splitlines()[0] if __doc__ else None)
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -87,6 +108,19 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--out", required=True, help="output JSON file")
     bench.add_argument("--quick", action="store_true", help="a short run (smoke test)")
     bench.set_defaults(func=_cmd_bench)
+    ds = sub.add_parser("dataset", help="predictor training samples from logs or a battery")
+    ds.add_argument("source", help="a directory of episode logs, one .mcap, or a battery "
+                                   ".yaml (its episodes are run first, driver-only)")
+    ds.add_argument("--out", required=True, help="dataset directory")
+    ds.add_argument("--every-s", type=float, default=0.5, help="time between samples [s]")
+    ds.add_argument("--image-size", default=None, help="resize images to WxH (default: "
+                                                         "as logged)")
+    ds.add_argument("--no-images", action="store_true", help="leave the cameras out")
+    ds.add_argument("--shard-size", type=int, default=1024, help="samples per shard")
+    ds.add_argument("--workers", type=int, default=2, help="worker processes")
+    ds.add_argument("--overwrite", action="store_true",
+                    help="replace a different dataset already in --out")
+    ds.set_defaults(func=_cmd_dataset)
     return p
 
 

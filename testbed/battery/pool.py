@@ -9,9 +9,10 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import traceback
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any, TypeVar
 
 from tqdm import tqdm
 
@@ -45,15 +46,28 @@ def run_spec(spec: EpisodeSpec) -> dict[str, object]:
                 "traceback": traceback.format_exc(limit=5)}
 
 
-def run_many(specs: Iterable[EpisodeSpec], workers: int = 1, desc: str = "episodes"
+T = TypeVar("T")
+
+
+def run_many(specs: Iterable[T], workers: int = 1, desc: str = "episodes",
+             fn: Callable[[T], dict[str, object]] | None = None
              ) -> Iterator[dict[str, object]]:
-    """Yield each episode's summary as it finishes (order of completion)."""
+    """Yield each episode's summary as it finishes (order of completion).
+
+    Args:
+        specs: the episodes; ``EpisodeSpec`` unless ``fn`` says otherwise.
+        workers: worker processes (each runs one episode, then is replaced).
+        desc: progress bar label.
+        fn: runs one episode in a worker and returns its summary with ``failed`` (and
+            ``hazardous``) keys; a module-level function. Default: :func:`run_spec`.
+    """
     specs = list(specs)
+    run: Callable[[Any], dict[str, object]] = fn or run_spec
     ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
     with ctx.Pool(max(1, workers), maxtasksperchild=1) as pool, \
             tqdm(total=len(specs), desc=desc, unit="ep", dynamic_ncols=True, disable=None) as bar:
         hazards = failures = 0
-        for res in pool.imap_unordered(run_spec, specs):
+        for res in pool.imap_unordered(run, specs):
             hazards += bool(res.get("hazardous"))
             failures += bool(res.get("failed"))
             bar.set_postfix(hazardous=hazards, failed=failures)
