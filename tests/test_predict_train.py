@@ -7,9 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
+from testbed.logs.dataset_store import split_of
 from testbed.predict.model import ModelSpec
 from testbed.predict.networks import NetworkConfig
 from testbed.predict.odometry import ctrv_positions
@@ -19,7 +18,6 @@ from testbed.predict.train import (
     future_coefficients,
     mean_nll,
     prepare_split,
-    split_by_episode,
     train_model,
 )
 
@@ -44,19 +42,6 @@ def synthetic(n: int, seed: int) -> TrainingArrays:
                           can.astype(np.float32), imu.astype(np.float32), images, episode)
 
 
-@settings(max_examples=50, deadline=None)
-@given(st.lists(st.integers(0, 30), min_size=1, max_size=200))
-def test_split_never_cuts_an_episode(ids: list[int]) -> None:
-    splits = split_by_episode(np.array(ids), {"train": 0.7, "val": 0.1, "test": 0.2})
-    seen: dict[int, str] = {}
-    total = 0
-    for name, idx in splits.items():
-        total += len(idx)
-        for i in idx:
-            assert seen.setdefault(ids[i], name) == name
-    assert total == len(ids)
-
-
 def test_future_coefficients_reconstruct_smooth_paths() -> None:
     t = SPEC.horizons_s
     xy = np.stack([3.0 * t + 0.2 * t**2, 0.1 * t**3], axis=1)[None]  # degree <= 4
@@ -72,8 +57,9 @@ def _cfg(epochs: int) -> TrainConfig:
 @pytest.fixture(scope="module")
 def data() -> tuple:
     arrays = synthetic(1200, 0)
-    splits = split_by_episode(arrays.episode, {"p": 0.6, "e": 0.2, "v": 0.2})
-    return tuple(prepare_split(SPEC, arrays.take(splits[k])) for k in ("p", "e", "v"))
+    which = np.array([split_of(str(e), (0.6, 0.2, 0.2)) for e in arrays.episode])
+    return tuple(prepare_split(SPEC, arrays.take(np.nonzero(which == k)[0]))
+                 for k in ("train", "val", "test"))
 
 
 def test_training_learns_and_is_seeded(data: tuple, tmp_path: Path) -> None:

@@ -70,35 +70,6 @@ class TrainingArrays(NamedTuple):
                               np.asarray(self.episode[index]))
 
 
-def episode_fraction(episode_id: object) -> float:
-    """A stable number in [0, 1) per episode id (a hash, the same in every process)."""
-    digest = hashlib.sha256(str(episode_id).encode()).digest()
-    return int.from_bytes(digest[:8], "big") / 2.0**64
-
-
-def split_by_episode(episodes: npt.ArrayLike, shares: dict[str, float]
-                     ) -> dict[str, npt.NDArray[np.int64]]:
-    """Sample indices per split; each episode falls into exactly one split.
-
-    Args:
-        episodes: [N] episode id per sample.
-        shares: split name -> share of episodes, in order, summing to 1.
-    """
-    eps = np.asarray(episodes)
-    total = sum(shares.values())
-    if not math.isclose(total, 1.0, abs_tol=1e-9) or min(shares.values()) < 0:
-        raise ValueError(f"split shares must be >= 0 and sum to 1, got {shares}")
-    uniq, inverse = np.unique(eps, return_inverse=True)
-    frac = np.array([episode_fraction(e) for e in uniq])[inverse]  # [N]
-    out: dict[str, npt.NDArray[np.int64]] = {}
-    low = 0.0
-    for i, (name, share) in enumerate(shares.items()):
-        high = 1.0 if i == len(shares) - 1 else low + share
-        out[name] = np.nonzero((frac >= low) & (frac < high))[0].astype(np.int64)
-        low = high
-    return out
-
-
 @dataclass(frozen=True, slots=True)
 class TrainConfig:
     """Optimisation settings (Adam as in the paper; more lr and fewer epochs for a CPU).
@@ -319,9 +290,10 @@ def mean_nll(model: TrajectoryModel, data: Prepared, batch_size: int = 1024) -> 
 
 def train_model(spec: ModelSpec, predictor_data: Prepared, estimator_data: Prepared,
                 val_data: Prepared, cfg: TrainConfig, work_dir: Path,
-                children: tuple[Child, ...] = ALL_CHILDREN, label: str = "full"
-                ) -> TrajectoryModel:
-    """Train both networks; checkpoints and the history land in ``work_dir``."""
+                children: tuple[Child, ...] = ALL_CHILDREN, label: str = "full",
+                estimator: bool = True) -> TrajectoryModel:
+    """Train both networks (or only the predictor); checkpoints and the history land in
+    ``work_dir``."""
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     work_dir.mkdir(parents=True, exist_ok=True)
@@ -331,9 +303,11 @@ def train_model(spec: ModelSpec, predictor_data: Prepared, estimator_data: Prepa
     pred = _epochs(model, model.predictor, _predictor_loss(cfg), predictor_data, val_data, cfg,
                    work_dir / f"{label}-predictor.ckpt", f"{label}: predictor", 1)
     t1 = time.perf_counter()
-    est = _epochs(model, model.estimator, _estimator_loss, estimator_data, val_data, cfg,
-                  work_dir / f"{label}-estimator.ckpt", f"{label}: estimator", 2,
-                  depends_on=state_digest(model.predictor))
+    est: dict[str, Any] = {}
+    if estimator:
+        est = _epochs(model, model.estimator, _estimator_loss, estimator_data, val_data, cfg,
+                      work_dir / f"{label}-estimator.ckpt", f"{label}: estimator", 2,
+                      depends_on=state_digest(model.predictor))
     t2 = time.perf_counter()
     model.meta.update({
         "children": [str(c) for c in children],
