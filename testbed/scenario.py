@@ -23,6 +23,7 @@ from pydantic import ConfigDict, TypeAdapter, ValidationError
 
 from testbed.datatypes import Manoeuvre
 from testbed.errors import InputError
+from testbed.sensors.camera import CameraConfig
 from testbed.sensors.can import CanConfig
 from testbed.sensors.gnss import GnssConfig
 from testbed.sensors.imu import ImuConfig
@@ -217,6 +218,7 @@ class SensorsConfig:
         imu: IMU noise, bias, rate and latency (testbed/sensors/imu.py).
         gnss: GNSS error model (testbed/sensors/gnss.py).
         cameras: render the three cameras (off: no images in the log).
+        camera: the camera rig: image size, rate, mounts, noise (testbed/sensors/camera.py).
     """
 
     __pydantic_config__ = _STRICT
@@ -224,6 +226,7 @@ class SensorsConfig:
     imu: ImuConfig = field(default_factory=ImuConfig)
     gnss: GnssConfig = field(default_factory=GnssConfig)
     cameras: bool = True
+    camera: CameraConfig = field(default_factory=CameraConfig)
 
 
 @dataclass(frozen=True, slots=True)

@@ -34,6 +34,7 @@ _GLASS = np.array([34.0, 44.0, 56.0])
 _TRUCK = np.array([(200, 200, 196), (180, 40, 30), (40, 80, 150), (230, 180, 40)], float)
 LAMP_COLOURS = {"r": (255, 40, 28), "y": (255, 168, 0), "g": (60, 255, 130)}
 _HEAD_DARK = (38, 36, 34)
+_LAMP_OFF = (55, 52, 48)
 
 
 @dataclass(frozen=True, slots=True)
@@ -79,6 +80,25 @@ class Boxes:
         return out
 
 
+@dataclass(frozen=True, slots=True)
+class Lamps:
+    """Discs on box faces (struct of arrays over L lamps).
+
+    Attributes:
+        xyz_m: [L, 3] centres, map frame; colour: [L, 3] RGB.
+        box: [L] index of the box they sit on; face: [L] which face (FACES order).
+        radius_m: [L]; min_radius_px: [L] drawn at least this large (glow); 0 lets a
+            far lamp vanish.
+    """
+
+    xyz_m: FloatArray
+    colour: FloatArray
+    box: npt.NDArray[np.int64]
+    face: npt.NDArray[np.int64]
+    radius_m: FloatArray
+    min_radius_px: FloatArray
+
+
 def concat(parts: list[Boxes]) -> Boxes:
     return Boxes(*(np.concatenate([getattr(p, f) for p in parts])
                    for f in Boxes.__slots__))
@@ -114,6 +134,7 @@ class Scenery:
         ]
         self.head_boxes = concat(boxes)
         f = np.stack([np.cos(face), np.sin(face)], 1)
+        self._lamp_rgb = np.array([LAMP_COLOURS[k] for k in "ryg"], float)  # [3, 3]
         self.head_lamp_xyz = np.stack([  # [n, 3 lamps (r, y, g), 3]
             np.concatenate([xy + 0.16 * f, (hz + dz)[:, None]], 1) for dz in (0.33, 0.0, -0.33)],
             axis=1)
@@ -126,8 +147,10 @@ class Scenery:
             self._colours[uid] = col
         return col
 
-    def user_boxes(self, world: WorldState, keep: npt.NDArray[np.int64]) -> Boxes:
-        """Boxes of the road users ``keep`` (indices into ``world.others``)."""
+    def user_boxes(self, world: WorldState, keep: npt.NDArray[np.int64],
+                   detail: npt.NDArray[np.bool_]) -> Boxes:
+        """Boxes of the road users ``keep`` (indices into ``world.others``): first one body
+        per user (box i is user keep[i]'s), then the cabins of those with ``detail``."""
         o = world.others
         kinds = [o.kinds[i] for i in keep.tolist()]
         shapes = [_SHAPES.get(k, _SHAPES["passenger"]) for k in kinds]
@@ -141,7 +164,7 @@ class Scenery:
         n = len(keep)
         body = Boxes(xy, hd, ln, wd, np.full(n, 0.12), body_h,
                      np.repeat(base[:, None], 5, 1), np.arange(n))
-        c = np.flatnonzero(cabin)
+        c = np.flatnonzero(cabin & detail)
         back = np.stack([np.cos(hd[c]), np.sin(hd[c])], 1) * (0.1 * ln[c])[:, None]
         glass = np.repeat(np.repeat(_GLASS[None], 5, 0)[None], len(c), 0)
         glass[:, TOP] = 0.8 * base[c]
@@ -149,10 +172,43 @@ class Scenery:
                     body_h[c] + 0.55, glass, c)
         return concat([body, cab])
 
-    def user_lamps(self, world: WorldState, keep: npt.NDArray[np.int64]
-                   ) -> tuple[FloatArray, FloatArray, npt.NDArray[np.int64],
-                              npt.NDArray[np.int64]]:
-        """Head and tail lamps: ([L, 3] positions, [L, 3] colours, [L] owner, [L] face)."""
+    def frame(self, world: WorldState, reach_m: float, detail_m: float = 40.0
+              ) -> tuple[Boxes, Lamps, int]:
+        """Every box and lamp of one world state: (boxes, lamps, number of road-user
+        boxes, which come first). Road users beyond ``reach_m`` are left out; cars beyond
+        ``detail_m`` get no cabin."""
+        e = world.ego
+        ego_xy = np.array([e.x_m, e.y_m])
+        o = world.others
+        dist = np.hypot(*(o.xy_m - ego_xy).T) if len(o) else np.zeros(0)
+        keep = np.flatnonzero(dist < reach_m)
+        users = self.user_boxes(world, keep, dist[keep] < detail_m)
+        nu = len(users.owner)
+        hb = self.head_boxes
+        boxes = concat([users, Boxes(hb.xy_m, hb.heading_rad, hb.length_m, hb.width_m,
+                                     hb.z0_m, hb.z1_m, hb.colour, hb.owner + len(keep))])
+        p, c, b, f = self._user_lamps(world, keep)
+        states = {s.id: s.state for s in world.signals}
+        lit = np.array(["rygo".find(lamp_state(st[h.link_index]) or "o")
+                        if h.link_index < len(st := states.get(h.tls_id, "")) else 3
+                        for h in self.heads], dtype=np.int64).reshape(-1, 1)
+        on = lit == np.arange(3)[None]  # [n, 3]
+        nh = len(self.heads)
+        head_col = np.where(on[..., None], self._lamp_rgb[None], np.array(_LAMP_OFF, float))
+        lamps = Lamps(
+            np.concatenate([p, self.head_lamp_xyz.reshape(-1, 3)]),
+            np.concatenate([c, head_col.reshape(-1, 3)]),
+            np.concatenate([b, np.repeat(nu + np.arange(nh), 3)]).astype(np.int64),
+            np.concatenate([f, np.full(3 * nh, FRONT)]).astype(np.int64),
+            np.concatenate([np.full(len(b), 0.1), np.full(3 * nh, 0.13)]),
+            np.concatenate([np.full(len(b), 0.5 if self.light.night else 0.35),
+                            np.where(on.ravel(), 0.8, 0.0)]))
+        return boxes, lamps, nu
+
+    def _user_lamps(self, world: WorldState, keep: npt.NDArray[np.int64]
+                    ) -> tuple[FloatArray, FloatArray, npt.NDArray[np.int64],
+                               npt.NDArray[np.int64]]:
+        """Head and tail lamps: ([L, 3] positions, [L, 3] colours, [L] box, [L] face)."""
         o = world.others
         n = len(keep)
         braking = (o.signals[keep] & VehicleSignal.BRAKE_LIGHT) != 0

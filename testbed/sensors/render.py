@@ -18,8 +18,6 @@ the camera rig's (rig.py).
 
 from __future__ import annotations
 
-import math
-
 import cv2
 import numpy as np
 import numpy.typing as npt
@@ -33,18 +31,20 @@ from testbed.sensors.lighting import (
     glare_sprite,
     headlight_gain,
 )
-from testbed.sensors.objects import FACES, LAMP_COLOURS, Boxes, Scenery, concat, lamp_state
+from testbed.sensors.objects import Scenery
+from testbed.sensors.painter import paint_boxes, paint_shadows
 from testbed.sensors.projection import (
     SHIFT,
     clip_polygons,
     clip_segments,
     ring_successors,
     split_rings,
-    to_pixels,
 )
 from testbed.sim.mapgeometry import MapGeometry, MarkingKind
 
 NEAR_M = 0.3
+#: Road users farther than this are not drawn (about 2 px wide at the default size).
+OBJECT_DISTANCE_M = 120.0
 DASH_M, GAP_M = 3.0, 6.0  # urban broken line (e.g. German RMS: 3 m line, 6 m gap)
 _POLY_LAYERS = ("sidewalk", "asphalt", "paint")
 _LINE_LAYERS = ("paint", "yellow", "curb")
@@ -226,149 +226,19 @@ class Renderer:
     def _draw_objects(self, imgs: list[U8Image], poses: list[tuple[FloatArray, FloatArray]],
                       world: WorldState) -> None:
         e = world.ego
-        sc = self._scenery
-        ego_xy = np.array([e.x_m, e.y_m])
-        o = world.others
-        reach = self.config.draw_distance_m
-        near = np.flatnonzero(np.hypot(*(o.xy_m - ego_xy).T) < reach) if len(o) else \
-            np.zeros(0, np.int64)
-        users = sc.user_boxes(world, near)
-        n_users = len(near)
-        heads = sc.head_boxes
-        boxes = concat([users, Boxes(heads.xy_m, heads.heading_rad, heads.length_m,
-                                     heads.width_m, heads.z0_m, heads.z1_m, heads.colour,
-                                     heads.owner + n_users)])
+        reach = min(self.config.draw_distance_m, OBJECT_DISTANCE_M)
+        boxes, lamps, n_users = self._scenery.frame(world, reach)
         if len(boxes.owner) == 0:
             return
-        colours = sc.shade(boxes, ego_xy, e.heading_rad)  # [B, 5, 3]
+        colours = self._scenery.shade(boxes, np.array([e.x_m, e.y_m]), e.heading_rad)
         corners = boxes.corners()  # [B, 8, 3]
-        normals = boxes.normals()
-        fcent = corners[:, FACES].mean(axis=2)  # [B, 5, 3]
-        lamp_p, lamp_c, lamp_o, lamp_f = sc.user_lamps(world, near)
-        states = {s.id: s.state for s in world.signals}
-        head_lit = []
-        for i, h in enumerate(sc.heads):
-            st = states.get(h.tls_id, "")
-            lit = lamp_state(st[h.link_index]) if h.link_index < len(st) else ""
-            head_lit.append((i, lit))
-        for k, (cam, (rot, centre)) in enumerate(zip(self.cams, poses, strict=True)):
-            self._draw_boxes_one(imgs[k], cam, rot, centre, boxes, corners, normals, fcent,
-                                 colours, (lamp_p, lamp_c, lamp_o, lamp_f), head_lit, n_users)
-
-    def _draw_boxes_one(self, img: U8Image, cam: Pinhole, rot: FloatArray, centre: FloatArray,
-                        boxes: Boxes, corners: FloatArray, normals: FloatArray,
-                        fcent: FloatArray, colours: FloatArray,
-                        lamps: tuple[FloatArray, FloatArray, npt.NDArray[np.int64],
-                                     npt.NDArray[np.int64]],
-                        head_lit: list[tuple[int, str]], n_users: int) -> None:
-        cc = (corners - centre) @ rot.T  # [B, 8, 3]
-        z = cc[..., 2]
-        tan_half = math.tan(math.radians(cam.mount.hfov_deg) / 2) * 1.05
-        in_front = z.max(1) > NEAR_M
-        right_out = np.all(cc[..., 0] > tan_half * np.maximum(z, 0.0) + 1e-6, axis=1) & (
-            z.min(1) > 0)
-        left_out = np.all(cc[..., 0] < -tan_half * np.maximum(z, 0.0) - 1e-6, axis=1) & (
-            z.min(1) > 0)
-        far = z.min(1) > self.config.draw_distance_m
-        shown = np.flatnonzero(in_front & ~right_out & ~left_out & ~far)
-        if len(shown) == 0:
-            return
-        if self.light.shadows:
-            self._shadows(img, cam, rot, centre, boxes, corners, shown[boxes.owner[shown]
-                                                                     < n_users])
-        facing = np.einsum("bfi,bfi->bf", centre - fcent, normals) > 0.0  # [B, 5]
-        # painter's order: objects far to near (owner's distance), parts in order
-        depth = np.hypot(*(boxes.xy_m[shown] - centre[:2]).T)
-        obj_depth = np.zeros(int(boxes.owner.max()) + 1)
-        np.maximum.at(obj_depth, boxes.owner[shown], depth)
-        order = shown[np.lexsort((shown, -obj_depth[boxes.owner[shown]]))]
-        bi, fi = np.nonzero(facing[order])
-        bsel = order[bi]
-        if len(bsel) == 0:
-            return
-        polys = cc[bsel[:, None], FACES[fi]].reshape(-1, 3)  # [F*4, 3]
-        ids = np.repeat(np.arange(len(bsel)), 4)
-        pts, pid = clip_polygons(polys, ids, ring_successors(np.full(len(bsel), 4)), NEAR_M)
-        uv = to_pixels(pts, cam.f_px, cam.cx_px, cam.cy_px)
-        rings, rid = split_rings(uv, pid)
-        cols = colours[bsel, fi][rid].tolist()
-        owners = boxes.owner[bsel[rid]].tolist()
-        # lamps, keyed by owner: drawn after the owner's last face
-        lamp_items = self._lamp_items(cam, rot, centre, lamps, head_lit, n_users, facing,
-                                      boxes)
-        last = {ow: i for i, ow in enumerate(owners)}
-        after: dict[int, list[tuple[tuple[int, int], int, tuple[float, ...]]]] = {}
-        for ow, item in lamp_items:
-            if ow in last:
-                after.setdefault(last[ow], []).append(item)
-        aa = self._aa
-        for i, (ring, col) in enumerate(zip(rings, cols, strict=True)):
-            cv2.fillConvexPoly(img, ring, col, aa, SHIFT)
-            for centre_px, radius, lcol in after.get(i, ()):
-                cv2.circle(img, centre_px, radius, lcol, -1, aa, SHIFT)
-
-    def _lamp_items(self, cam: Pinhole, rot: FloatArray, centre: FloatArray,
-                    lamps: tuple[FloatArray, FloatArray, npt.NDArray[np.int64],
-                                 npt.NDArray[np.int64]],
-                    head_lit: list[tuple[int, str]], n_users: int,
-                    facing: npt.NDArray[np.bool_], boxes: Boxes
-                    ) -> list[tuple[int, tuple[tuple[int, int], int, tuple[float, ...]]]]:
-        lamp_p, lamp_c, lamp_o, lamp_f = lamps
-        sc = self._scenery
-        pos, col, own, rad = [lamp_p], [lamp_c], [lamp_o], [np.full(len(lamp_p), 0.1)]
-        vis = [facing[lamp_o, lamp_f]] if len(lamp_o) else [np.zeros(0, bool)]
-        minr = [np.full(len(lamp_p), 0.5 if self.light.night else 0.35)]
-        for i, lit in head_lit:
-            if not (np.dot(centre[:2] - sc.head_lamp_xyz[i, 0, :2],
-                           [math.cos(sc.heads[i].facing_rad),
-                            math.sin(sc.heads[i].facing_rad)]) > 0):
-                continue
-            for j, name in enumerate("ryg"):
-                on = name == lit
-                pos.append(sc.head_lamp_xyz[i, j][None])
-                col.append(np.array([LAMP_COLOURS[name] if on else (55, 52, 48)], float))
-                own.append(np.array([i + n_users]))
-                rad.append(np.array([0.13]))
-                vis.append(np.array([True]))
-                minr.append(np.array([0.8 if on else 0.0]))
-        p, c, ow = np.concatenate(pos), np.concatenate(col), np.concatenate(own)
-        r, v, mr = np.concatenate(rad), np.concatenate(vis), np.concatenate(minr)
-        pc = (p - centre) @ rot.T
-        v &= pc[:, 2] > NEAR_M
-        idx = np.flatnonzero(v)
-        if len(idx) == 0:
-            return []
-        uv = to_pixels(pc[idx], cam.f_px, cam.cx_px, cam.cy_px)
-        r_px = np.maximum(cam.f_px * r[idx] / pc[idx, 2], mr[idx])
-        keep = r_px >= 0.3
-        rs = np.rint(r_px * (1 << SHIFT)).astype(int)
-        return [(int(ow[i]), ((int(q[0]), int(q[1])), int(rr), tuple(cc)))
-                for i, q, rr, cc, kp in zip(idx.tolist(), uv.tolist(), rs.tolist(),
-                                            c[idx].tolist(), keep.tolist(), strict=True) if kp]
-
-    def _shadows(self, img: U8Image, cam: Pinhole, rot: FloatArray, centre: FloatArray,
-                 boxes: Boxes, corners: FloatArray, idx: npt.NDArray[np.int64]) -> None:
-        if len(idx) == 0:
-            return
-        sun = self.light.sun_dir
-        reach = (boxes.z1_m[idx] / math.tan(self.light.sun_elevation_rad))[:, None, None]
-        foot = corners[idx, :4].copy()
-        foot[..., 2] = 0.0
-        tip = foot.copy()
-        tip[..., :2] -= reach * sun[:2] / np.hypot(*sun[:2])
-        pts = np.concatenate([foot, tip], 1)  # [n, 8, 3]
-        mask = np.zeros(img.shape[:2], np.uint8)
-        for p in pts:
-            hull = cv2.convexHull(p[:, :2].astype(np.float32))[:, 0].astype(np.float64)
-            ring = np.concatenate([hull, np.zeros((len(hull), 1))], 1)
-            cc = (ring - centre) @ rot.T
-            q, _ = clip_polygons(cc, np.zeros(len(cc), np.int64), ring_successors(
-                np.array([len(cc)])), NEAR_M)
-            if len(q) >= 3:
-                cv2.fillConvexPoly(mask, to_pixels(q, cam.f_px, cam.cx_px, cam.cy_px), 255,
-                                   cv2.LINE_8, SHIFT)
-        m = mask.astype(bool)
-        img[m] = (img[m] * 0.55).astype(np.uint8)
+        normals = boxes.normals()  # [B, 5, 3]
+        for img, cam, (rot, centre) in zip(imgs, self.cams, poses, strict=True):
+            if self.light.shadows and n_users:
+                paint_shadows(img, cam, rot, centre, corners[:n_users], boxes.z1_m[:n_users],
+                              self.light.sun_dir, NEAR_M)
+            paint_boxes(img, cam, rot, centre, boxes, corners, normals, colours, lamps,
+                        NEAR_M, reach, self._aa)
 
     # -- weather -------------------------------------------------------------------
     def _rain(self, img: U8Image, k: int, rng: np.random.Generator | None) -> None:

@@ -1,4 +1,9 @@
-"""The non-camera sensor suite: timing (rates, latency), past trajectory and faults.
+"""The sensor suite: CAN, IMU, GNSS, optionally the cameras; timing, past trajectory, faults.
+
+Cameras: given a camera config and the map geometry, the suite owns a
+:class:`~testbed.sensors.rig.CameraRig` and fills ``SensorFrame.images`` (camera name ->
+[H, W, 3] uint8 RGB) every tick, with the camera faults applied and the camera's own rate
+(held below the tick rate); without them ``images`` stays None and nothing else changes.
 
 Timing: the loop ticks every ``step_s`` (0.1 s). A sensor whose rate is at or above the
 tick rate (CAN and IMU at ~100 Hz) is sampled at each tick, i.e. the suite reads the latest
@@ -20,7 +25,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from typing import Generic, TypeVar
+from typing import TYPE_CHECKING, Generic, TypeVar
 
 import numpy as np
 
@@ -33,12 +38,17 @@ from testbed.datatypes import (
     SensorFrame,
     WorldState,
 )
-from testbed.scenario import FaultConfig, FaultKind
+from testbed.scenario import FaultConfig, FaultKind, Weather
+from testbed.sensors.camera import CameraConfig
 from testbed.sensors.can import CanBus, CanConfig
 from testbed.sensors.faults import FaultEffects, FaultSchedule, bias_imu, drop_can, jump_gnss
 from testbed.sensors.gnss import GnssConfig, GnssReceiver
 from testbed.sensors.imu import Imu, ImuConfig
 from testbed.sim.dynamics import VehicleParams
+from testbed.sim.mapgeometry import MapGeometry
+
+if TYPE_CHECKING:
+    from testbed.sensors.rig import CameraRig
 
 T = TypeVar("T")
 
@@ -98,13 +108,18 @@ class SensorSuite:
         faults: the scenario's faults.
         effects: fault sizes.
         past_window_s: length of the past-trajectory buffer.
+        camera: camera rig settings; cameras are rendered only with ``geometry`` too.
+        geometry: the map the cameras draw (``World.geometry``).
+        weather: lighting preset of the cameras.
     """
 
     def __init__(self, rng: np.random.Generator, step_s: float = 0.1,
                  vehicle: VehicleParams | None = None, can: CanConfig | None = None,
                  imu: ImuConfig | None = None, gnss: GnssConfig | None = None,
                  faults: tuple[FaultConfig, ...] = (), effects: FaultEffects | None = None,
-                 past_window_s: float = PAST_WINDOW_S) -> None:
+                 past_window_s: float = PAST_WINDOW_S, camera: CameraConfig | None = None,
+                 geometry: MapGeometry | None = None,
+                 weather: Weather = Weather.CLEAR) -> None:
         if not (math.isfinite(step_s) and step_s > 0.0):
             raise ValueError(f"step_s must be positive, got {step_s}")
         if not (math.isfinite(past_window_s) and past_window_s >= 0.0):
@@ -117,11 +132,21 @@ class SensorSuite:
         self.schedule = FaultSchedule(faults)
         self.effects = effects or FaultEffects()
         self.past_window_s = past_window_s
+        self.camera_config = camera
+        self.geometry = geometry
+        self.weather = weather
         self.reset(rng)
 
     def reset(self, rng: np.random.Generator) -> None:
         """Forgets all history (delay lines, held samples, past poses) and redraws biases."""
-        can_rng, imu_rng, gnss_rng = rng.spawn(3)
+        # Children by index: the camera's stream (the fourth) leaves the others unchanged.
+        can_rng, imu_rng, gnss_rng, camera_rng = rng.spawn(4)
+        self._rig: CameraRig | None = None
+        if self.camera_config is not None and self.geometry is not None:
+            from testbed.sensors.rig import CameraRig
+
+            self._rig = CameraRig(self.geometry, self.camera_config, self.weather, camera_rng,
+                                  self.step_s)
         self._can = CanBus(self.can_config, self.vehicle.steering_ratio, can_rng)
         self._imu = Imu(self.imu_config, self.step_s, imu_rng)
         self._gnss = GnssReceiver(self.gnss_config, gnss_rng)
@@ -174,9 +199,10 @@ class SensorSuite:
             gnss = jump_gnss(gnss, self.effects)
 
         past_xy, past_t = self._past_in_ego_frame(world)
+        faults = tuple(k.value for k in active)
+        images = self._rig.capture(world, faults) if self._rig is not None else None
         return SensorFrame(time_s=t, can=can, imu=imu, gnss=gnss, past_xy_ego=past_xy,
-                           past_times_s=past_t, images=None,
-                           faults_active=tuple(k.value for k in active))
+                           past_times_s=past_t, images=images, faults_active=faults)
 
     def _past_in_ego_frame(self, world: WorldState) -> tuple[FloatArray, FloatArray]:
         ego, t = world.ego, world.time_s
