@@ -49,6 +49,8 @@ def test_unknown_sweep_key_names_the_sweep(tmp_path: Path) -> None:
      "sweeps[0].density"),
     ("sweeps: [{base: LIB/t_junction.yaml, kind: random}]", "sweeps[0].n"),
     ("sweeps: [{base: LIB/t_junction.yaml, kind: sometimes}]", "sweeps[0].kind"),
+    ("sweeps: [{base: LIB/t_junction.yaml, kind: random, n: 2, draw_seed: -1}]",
+     "sweeps[0].draw_seed"),
     ("sweeps: [{base: LIB/t_junction.yaml, profile: []}]", "sweeps[0].profile"),
     ("sweeps: [{base: LIB/t_junction.yaml}]\nseeds: 0", "seeds"),
     ("sweeps: [{base: LIB/t_junction.yaml}]\nseeds: [1, 1]", "seeds"),
@@ -132,8 +134,8 @@ def test_shipped_batteries_expand_and_validate() -> None:
     default = expand(load_battery(BATTERIES / "dataset_default.yaml"))
     classes = {j.class_name for j in default}
     # (4 networks x 3 manoeuvres + T-junction 2 entries x 2) x 4 profiles x 4 weathers
-    # points, 6 seeds each; the T-junction's two lefts (from east, from the stem) share a class.
-    assert len(default) == (4 * 3 + 2 * 2) * 4 * 4 * 6
+    # points, 9 seeds each; the T-junction's two lefts (from east, from the stem) share a class.
+    assert len(default) == (4 * 3 + 2 * 2) * 4 * 4 * 9
     assert len(classes) == (4 * 3 + 3) * 4 * 4
     assert {j.class_name.split("/")[0] for j in default} == {
         "four_way_signalised", "four_way_unsignalised", "left_turn_lane", "roundabout",

@@ -1,9 +1,10 @@
 name: dataset_default
 description: >
   Training data for the trajectory predictor: every library intersection, the manoeuvres
-  it offers (no U-turns), the four driver profiles and the four weathers, 6 seeds each
-  (256 points x 6 seeds = 1536 episodes, about 115k samples cut every 0.5 s).
-seeds: 6
+  it offers (no U-turns), the four driver profiles and the four weathers, 9 seeds each
+  (256 points x 9 seeds = 2304 episodes; at the measured ~50 samples per episode cut
+  every 0.5 s, about 115k samples).
+seeds: 9
 # Paired mode (driver-only and assisted with the same seed) is the battery default;
 # `testbed dataset` runs driver-only whatever this says.
 paired: true

@@ -115,6 +115,8 @@ class Sweep:
     backend: tuple[Backend, ...] | None = None
 
     def __post_init__(self) -> None:
+        if self.draw_seed < 0:
+            raise ValueError(f"draw_seed: must be >= 0, got {self.draw_seed}")
         if self.kind == SweepKind.RANDOM:
             if self.n is None or self.n < 1:
                 raise ValueError("n: a random sweep needs n >= 1 draws")
