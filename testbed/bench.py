@@ -128,3 +128,74 @@ def run_bench(out: Path, quick: bool = False) -> dict[str, Any]:
     out.with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return result
+
+
+SENSOR_SCENARIO = BENCH_DIR / "queues_70.yaml"
+
+
+def _record_states(args: tuple[str, int, int]) -> tuple[list[Any], Any]:
+    """World states of ``ticks`` closed-loop ticks (driver-only) and the map."""
+    from testbed.sensors.contact_sheet import recorded_states
+
+    path, seed, ticks = args
+    return recorded_states(Path(path), seed, ticks)
+
+
+def _time_sensors(args: tuple[list[Any], Any, str, bool]) -> dict[str, Any]:
+    import time
+
+    import cv2
+
+    from testbed.datatypes import DriverInput
+    from testbed.scenario import Weather
+    from testbed.sensors.camera import CameraConfig
+    from testbed.sensors.suite import SensorSuite
+
+    states, geometry, weather, cameras = args
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    cv2.setNumThreads(1)
+    suite = SensorSuite(np.random.default_rng(0), camera=CameraConfig() if cameras else None,
+                        geometry=geometry, weather=Weather(weather))
+    driver = DriverInput(0.0, 0.2, 0.0)
+    ms = []
+    for s in states:
+        t0 = time.perf_counter()
+        suite.measure(s, driver)
+        ms.append(1e3 * (time.perf_counter() - t0))
+    arr = np.array(ms[10:])  # the first ticks warm caches up
+    return {"mean_ms": float(arr.mean()), "p50_ms": float(np.percentile(arr, 50)),
+            "p99_ms": float(np.percentile(arr, 99)), "ticks": len(arr)}
+
+
+def run_sensor_bench(out: Path, quick: bool = False) -> dict[str, Any]:
+    """Per-tick cost of the sensor suite with and without the three cameras (default size),
+    on one core, over recorded world states of the 70-user bench scenario; writes the JSON
+    report and a markdown table beside it."""
+    ticks = 60 if quick else 300
+    states, geometry = _in_child(_record_states, (str(SENSOR_SCENARIO), 0, ticks))
+    n_users = float(np.mean([len(s.others) for s in states]))
+    rows: dict[str, Any] = {}
+    for name, weather, cams in (("sensors-nocameras", "clear", False),
+                                ("sensors-3cameras-clear", "clear", True),
+                                ("sensors-3cameras-rain", "rain", True),
+                                ("sensors-3cameras-night", "night", True),
+                                ("sensors-3cameras-low_sun", "low_sun", True)):
+        rows[name] = _in_child(_time_sensors, (states, geometry, weather, cams))
+    result = {"machine": {"cpu": platform.processor() or platform.machine(),
+                          "cores": os.cpu_count(), "python": platform.python_version(),
+                          "load_average_1min": os.getloadavg()[0]},
+              "scenario": SENSOR_SCENARIO.name, "road_users": n_users,
+              "image": "3 x 128x96 RGB", "one_core": True, "per_tick": rows}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(".tmp")
+    tmp.write_text(json.dumps(result, indent=2) + "\n")
+    tmp.replace(out)
+    lines = ["| configuration | road users | mean tick [ms] | p50 [ms] | p99 [ms] |",
+             "|---|---|---|---|---|"]
+    for name, r in rows.items():
+        lines.append(f"| {name} | {n_users:.0f} | {r['mean_ms']:.3f} | {r['p50_ms']:.3f} | "
+                     f"{r['p99_ms']:.3f} |")
+    out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return result

@@ -47,7 +47,20 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _cmd_bench(args: argparse.Namespace) -> int:
     from testbed.bench import run_bench
 
+    if args.sensors:
+        from testbed.bench import run_sensor_bench
+
+        run_sensor_bench(Path(args.out), quick=args.quick)
+        return 0
     run_bench(Path(args.out), quick=args.quick)
+    return 0
+
+
+def _cmd_renders(args: argparse.Namespace) -> int:
+    from testbed.sensors.contact_sheet import make_contact_sheets
+
+    for p in make_contact_sheets(Path(args.out), seed=args.seed):
+        print(p)
     return 0
 
 
@@ -107,7 +120,14 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="measure closed-loop speed against raw libsumo")
     bench.add_argument("--out", required=True, help="output JSON file")
     bench.add_argument("--quick", action="store_true", help="a short run (smoke test)")
+    bench.add_argument("--sensors", action="store_true",
+                       help="measure the sensor suite with the three cameras instead")
     bench.set_defaults(func=_cmd_bench)
+    renders = sub.add_parser("renders", help="camera contact sheets of every library "
+                                             "intersection and weather")
+    renders.add_argument("--out", required=True, help="output directory")
+    renders.add_argument("--seed", type=int, default=0)
+    renders.set_defaults(func=_cmd_renders)
     ds = sub.add_parser("dataset", help="predictor training samples from logs or a battery")
     ds.add_argument("source", help="a directory of episode logs, one .mcap, or a battery "
                                    ".yaml (its episodes are run first, driver-only)")

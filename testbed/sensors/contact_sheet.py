@@ -2,11 +2,12 @@
 and weather variant, to look at.
 
 For each scenario in ``scenarios/library/`` the closed loop runs driver-only from the
-ego's entry (after the scenario's seeded warm-up, so traffic is present) for
-``seconds`` of simulated time; that world state is drawn under every weather preset.
+ego's entry (after the scenario's seeded warm-up, so traffic is present) until the ego is
+12 m before its first stop line (at most 30 s); that world state is drawn under every
+weather preset.
 Rows: intersection x weather; columns: left, front, right. Two sheets are written: one at
-a legible size (256x192 per camera) and one at the default size (128x96), which is what
-the predictor gets.
+a legible size (256x192 per camera, without pixel noise to keep the PNG small) and one at
+the default size (128x96, the full sensor model), which is what the predictor gets.
 """
 
 from __future__ import annotations
@@ -28,8 +29,14 @@ SCENARIO_DIR = LIBRARY_DIR.parent / "library"
 COLUMNS = ("left", "front", "right")
 
 
-def scene(path: Path, seed: int, seconds: float) -> tuple[WorldState, MapGeometry]:
-    """The world state ``seconds`` after the ego entered, and the map."""
+def recorded_states(path: Path, seed: int, ticks: int, until_stop_m: float | None = None
+                    ) -> tuple[list[WorldState], MapGeometry]:
+    """World states of a driver-only run from the ego's entry, and the map.
+
+    Args:
+        ticks: how many ticks at most.
+        until_stop_m: stop early once the ego is this close to its first stop line.
+    """
     from testbed.drivers import MODELS
     from testbed.loop.setup import prepare
     from testbed.sim.dynamics import DEFAULT_VEHICLE, powertrain
@@ -40,17 +47,33 @@ def scene(path: Path, seed: int, seconds: float) -> tuple[WorldState, MapGeometr
     world_ss, driver_ss = np.random.SeedSequence(setup.seed).spawn(2)
     world_rng, driver_rng = np.random.default_rng(world_ss), np.random.default_rng(driver_ss)
     driver = MODELS.get("human")(setup.driver, setup.route, driver_rng, setup.scenario.step_s)
+    stop = setup.route.crossings[0].s_stop
     with setup.make_world(world_rng) as world:
-        state = world.reset()
-        for _ in range(round(seconds / setup.scenario.step_s)):
-            inp = driver.act(state)
-            state = world.step(powertrain(inp, state.ego.speed_mps, DEFAULT_VEHICLE))
-        return state, world.geometry
+        states = [world.reset()]
+        for _ in range(ticks):
+            inp = driver.act(states[-1])
+            if until_stop_m is not None and stop - driver.s_m <= until_stop_m:
+                break
+            states.append(world.step(powertrain(inp, states[-1].ego.speed_mps,
+                                                DEFAULT_VEHICLE)))
+        return states, world.geometry
+
+
+def scene(path: Path, seed: int, seconds: float, until_stop_m: float | None = None
+          ) -> tuple[WorldState, MapGeometry]:
+    """The world state ``seconds`` after the ego entered (or when it is ``until_stop_m``
+    from its first stop line, if sooner), and the map."""
+    from testbed.scenario import load_scenario
+
+    step = load_scenario(path).step_s
+    states, geo = recorded_states(path, seed, round(seconds / step), until_stop_m)
+    return states[-1], geo
 
 
 def _label(img: U8Image, text: str) -> None:
-    cv2.putText(img, text, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 3, cv2.LINE_AA)
-    cv2.putText(img, text, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1,
+    (w, h), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.35, 1)
+    cv2.rectangle(img, (0, 0), (w + 6, h + 6), (0, 0, 0), -1)
+    cv2.putText(img, text, (3, h + 3), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (255, 255, 255), 1,
                 cv2.LINE_AA)
 
 
@@ -68,17 +91,21 @@ def sheet(rows: list[tuple[str, dict[str, U8Image]]], gap: int = 2) -> U8Image:
     return np.concatenate(lines[:-1], axis=0)
 
 
-def make_contact_sheets(out: Path, seed: int = 0, seconds: float = 4.0,
-                        scenarios: list[Path] | None = None) -> list[Path]:
+def make_contact_sheets(out: Path, seed: int = 0, seconds: float = 30.0,
+                        until_stop_m: float = 12.0, scenarios: list[Path] | None = None
+                        ) -> list[Path]:
     """Render and write ``contact_sheet_256x192.png`` and ``contact_sheet_128x96.png``
     (one per intersection at each size, then the joint sheets); returns the paths."""
     paths = scenarios or sorted(SCENARIO_DIR.glob("*.yaml"))
     sizes = ((256, 192), (128, 96))
     rows: dict[tuple[int, int], list[tuple[str, dict[str, U8Image]]]] = {s: [] for s in sizes}
     for path in paths:
-        state, geo = scene(path, seed, seconds)
+        state, geo = scene(path, seed, seconds, until_stop_m)
         for w, h in sizes:
-            cfg = replace(CameraConfig(), width_px=w, height_px=h)
+            # No pixel noise on the legible sheet: noise makes the PNG several times larger
+            # and is shown on the default-size sheet.
+            cfg = replace(CameraConfig(), width_px=w, height_px=h,
+                          noise_std=0.0 if w > 128 else CameraConfig().noise_std)
             for weather in Weather:
                 rig = CameraRig(geo, cfg, weather, np.random.default_rng(seed))
                 rows[(w, h)].append((f"{path.stem} / {weather.value}", rig.capture(state, ())))

@@ -94,7 +94,7 @@ PRESETS: dict[Weather, Lighting] = {
     Weather.NIGHT: Lighting(
         sky_top=(4, 6, 14), sky_horizon=(22, 26, 42), grass=(60, 72, 50),
         sidewalk=(150, 148, 142), asphalt=(92, 94, 98), paint=(235, 235, 228),
-        yellow=(228, 186, 50), curb=(190, 190, 182), ambient=0.06, sun=0.0,
+        yellow=(228, 186, 50), curb=(190, 190, 182), ambient=0.09, sun=0.0,
         haze=0.0, night=True, noise_gain=3.0),
     Weather.LOW_SUN: Lighting(
         sky_top=(96, 132, 192), sky_horizon=(248, 206, 150), grass=(118, 122, 70),
@@ -144,8 +144,8 @@ def headlight_gain(cam: Pinhole, light: Lighting) -> U8Image:
     gy = cam.mount.y_m + t * rays[..., 1]
     r = np.hypot(gx, gy)
     ang = np.arctan2(np.abs(gy) - 0.6, np.maximum(gx, 1e-3))
-    beam = np.exp(-(np.maximum(ang, 0.0) / 0.3) ** 2) * np.clip(12.0 / np.maximum(r, 1.0), 0, 1)
-    beam = np.where((gx > 0.0) & np.isfinite(t), beam * np.clip((45.0 - r) / 15.0, 0, 1), 0.0)
+    beam = np.exp(-(np.maximum(ang, 0.0) / 0.45) ** 2) * np.clip(10.0 / np.maximum(r, 1.0), 0, 1)
+    beam = np.where((gx > 0.0) & np.isfinite(t), beam * np.clip((60.0 - r) / 30.0, 0, 1), 0.0)
     gain = np.where(np.isfinite(t), light.ambient * 2.0 + 1.1 * beam, 1.0)
     g = np.clip(np.rint(128.0 * gain), 0, 255).astype(np.uint8)
     return np.repeat(g[:, :, None], 3, axis=2)
@@ -157,7 +157,7 @@ def glare_sprite(cam: Pinhole, light: Lighting) -> U8Image:
     yy, xx = np.mgrid[0:3 * h, 0:3 * w].astype(float)
     r = np.hypot(xx - 1.5 * w, yy - 1.5 * h) / w
     core = np.exp(-(r / 0.05) ** 2) * 255.0
-    halo = light.glare * (np.exp(-(r / 0.35) ** 2) * 150.0 + np.exp(-r / 0.9) * 40.0)
+    halo = light.glare * (np.exp(-(r / 0.18) ** 2) * 140.0 + np.exp(-r / 0.5) * 30.0)
     tint = np.array(light.sun_tint)
     img = (core + halo)[..., None] * np.array([1.0, 0.5 + 0.5 * tint[1], 0.3 + 0.7 * tint[2]])
     return np.clip(np.rint(img), 0, 255).astype(np.uint8)

@@ -155,7 +155,7 @@ class Renderer:
                 m = np.zeros((c.height_px, c.width_px), np.uint8)
                 for _ in range(7):
                     u, v = drops.uniform(0, c.width_px), drops.uniform(0, c.height_px)
-                    r = drops.uniform(0.02, 0.05) * c.width_px
+                    r = drops.uniform(0.01, 0.025) * c.width_px
                     cv2.circle(m, (int(u), int(v)), max(1, int(r)), 255, -1)
                 self._drops.append(m.astype(bool))
 
@@ -245,15 +245,15 @@ class Renderer:
         h, w = img.shape[:2]
         blurred = cv2.blur(img, (max(3, w // 24) | 1, max(3, w // 24) | 1))
         drops = self._drops[k]
-        img[drops] = np.minimum(blurred[drops].astype(np.int16) + 18, 255).astype(np.uint8)
+        img[drops] = np.minimum(blurred[drops].astype(np.int16) + 8, 255).astype(np.uint8)
         if rng is None:
             return
-        n = 40
+        n = 25
         p = rng.uniform([0.0, 0.0], [w, h], size=(n, 2))
         ln = rng.uniform(0.04, 0.09, size=(n, 1)) * h
         q = p + ln * np.array([0.25, 1.0])
         segs = np.rint(np.stack([p, q], 1) * (1 << SHIFT)).astype(np.int32)
-        cv2.polylines(img, segs, False, (178, 182, 190), 1, cv2.LINE_AA, SHIFT)
+        cv2.polylines(img, list(segs), False, (150, 154, 162), 1, cv2.LINE_AA, SHIFT)
 
     def _add_glare(self, img: U8Image, cam: Pinhole, rot: FloatArray) -> None:
         assert self._glare is not None
