@@ -219,3 +219,18 @@ def test_summary_bit_flip_raises(tmp_path: Path) -> None:
     path.write_bytes(bytes(data))
     with pytest.raises(LogError, match="summary CRC"):
         read_log(path)
+
+
+def test_topic_filter_reads_only_those_topics(tmp_path: Path) -> None:
+    from testbed.logs.writer import TOPIC_EGO_STATE, TOPIC_ROAD_USERS
+
+    path = tmp_path / "f.mcap"
+    with EpisodeLogWriter(path) as w:
+        for k in range(5):
+            w.write_ego(0.1 * k, _ego(k))
+            w.write_json("/x", 0.1 * k, {"k": k})
+    full = read_log(path)
+    only = read_log(path, topics=[TOPIC_EGO_STATE, TOPIC_ROAD_USERS])
+    assert only.ego == full.ego
+    assert "/x" in full.messages
+    assert only.messages == {}

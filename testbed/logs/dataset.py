@@ -33,6 +33,7 @@ from testbed.errors import InputError
 from testbed.logs import dataset_store as store
 from testbed.logs.dataset_cut import (
     CAN_FIELDS,
+    CUT_TOPICS,
     IMU_FIELDS,
     N_FUTURE,
     N_PAST,
@@ -165,7 +166,7 @@ class _CutTask:
 
 def _cut_one(task: _CutTask) -> EpisodeSamples | str:
     try:
-        log = read_log(Path(task.log.path))
+        log = read_log(Path(task.log.path), topics=CUT_TOPICS)
         return cut_episode(log, task.options, episode_id=task.log.episode_id,
                            log_name=task.log.name, job_id=task.log.job_id,
                            image_hw=task.image_hw)
@@ -195,7 +196,7 @@ def _image_hw(options: CutOptions, logs: list[LogSource]) -> tuple[int, int] | N
         w, h = options.image_size
         return h, w
     try:
-        hw = image_shape(read_log(Path(logs[0].path)))
+        hw = image_shape(read_log(Path(logs[0].path), topics=CUT_TOPICS))
     except LogError as exc:
         raise InputError(logs[0].path, "", f"corrupt log: {exc}") from None
     if hw is None:

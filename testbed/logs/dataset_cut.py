@@ -31,13 +31,26 @@ import numpy as np
 import numpy.typing as npt
 
 from testbed.logs.reader import EpisodeLog, ImageFrame
-from testbed.logs.writer import CAMERAS, LogError, camera_topic
+from testbed.logs.writer import (
+    CAMERAS,
+    TOPIC_CAN,
+    TOPIC_EGO_STATE,
+    TOPIC_FAULTS,
+    TOPIC_IMU,
+    TOPIC_META,
+    TOPIC_SUMMARY,
+    LogError,
+    camera_topic,
+)
 
 SAMPLE_STEP_S = 0.1
 PAST_S = 3.0
 FUTURE_S = 3.0
 CAN_FIELDS = ("steering_wheel_angle_rad", "gas", "brake", "wheel_speed_mps")
 IMU_FIELDS = ("yaw_rate_radps", "accel_long_mps2", "accel_lat_mps2", "speed_mps")
+#: The log topics cutting reads (the others, road users above all, are never parsed).
+CUT_TOPICS = (TOPIC_EGO_STATE, TOPIC_CAN, TOPIC_IMU, TOPIC_FAULTS, TOPIC_META, TOPIC_SUMMARY,
+              *(camera_topic(c) for c in CAMERAS))
 #: Metadata columns copied from /episode/meta (string columns; seed is an integer).
 META_KEYS = ("scenario", "intersection", "manoeuvre", "driver_profile", "weather",
              "backend", "mode")

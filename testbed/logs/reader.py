@@ -15,6 +15,7 @@ import math
 import struct
 import zlib
 from collections import Counter
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -286,12 +287,15 @@ def _road_users(p: dict[str, Any]) -> RoadUsers:
                      arr("lane_pos_m"), tuple(p["kinds"]))
 
 
-def read_log(path: Path, *, allow_partial: bool = False) -> EpisodeLog:
+def read_log(path: Path, *, allow_partial: bool = False,
+             topics: Iterable[str] | None = None) -> EpisodeLog:
     """Read an episode log back into value types.
 
     Args:
         path: a finished ``.mcap`` or, with ``allow_partial``, its ``.partial``.
         allow_partial: recover an unfinished log (``complete=False``) instead of raising.
+        topics: decode only these topics (the others are still CRC-checked, not parsed);
+            parsing the road users and the images is most of the cost of a read.
 
     Raises:
         LogError: the file is corrupt, or unfinished and ``allow_partial`` is False.
@@ -299,7 +303,10 @@ def read_log(path: Path, *, allow_partial: bool = False) -> EpisodeLog:
     path = Path(path)
     records, complete = _records(path, allow_partial)
     log = EpisodeLog(path, complete)
+    wanted = None if topics is None else frozenset(topics)
     for _schema, channel, message in records:
+        if wanted is not None and channel.topic not in wanted:
+            continue
         try:
             payload = json.loads(message.data)
             topic = channel.topic

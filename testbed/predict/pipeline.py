@@ -64,12 +64,12 @@ def load_arrays(ds: Dataset, indices: npt.NDArray[np.int64], spec: ModelSpec
     imu = got["imu"][:, -1][:, imu_i].astype(np.float32)
     imu[~got["imu_valid"][:, -1]] = np.nan
     meta = ds.metadata().take(indices)
-    step = ds.manifest.get("sample_step_s", spec.step_s)
-    past_t = -step * np.arange(got["past_xy"].shape[1] - 1, -1, -1, dtype=np.float64)
-    if got["future_xy"].shape[1] != len(spec.horizons_s):
-        raise InputError(str(ds.root), "future_xy", f"{got['future_xy'].shape[1]} future "
-                                                    f"points; the model needs "
-                                                    f"{len(spec.horizons_s)}")
+    past_t = np.asarray(ds.manifest["past_times_s"], dtype=np.float64)
+    future_t = np.asarray(ds.manifest["future_times_s"], dtype=np.float64)
+    if future_t.shape != spec.horizons_s.shape or not np.allclose(future_t, spec.horizons_s):
+        raise InputError(str(ds.root), "future_times_s", f"the dataset's future times "
+                                                         f"{future_t.tolist()[:3]}... do not "
+                                                         f"match the model's horizons")
     arrays = TrainingArrays(got["past_xy"], past_t, got["future_xy"], can, imu, got["images"],
                             np.asarray(meta.column("episode_id").to_pylist()))
     labels = {k: np.asarray(meta.column(k).to_pylist()) for k in LABELS}
