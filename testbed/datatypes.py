@@ -430,3 +430,127 @@ class Prediction:
     def best_error_m(self) -> FloatArray:
         """[H] the chosen expert's estimated error at each horizon."""
         return self.error_m[self.chosen, np.arange(len(self.horizons_s))]
+
+
+class GateAction(enum.StrEnum):
+    """What the co-pilot does with the driver's input at one tick."""
+
+    PASS = "pass"  # the driver's input goes through unchanged
+    WARN = "warn"  # risk is high but the prediction is not trusted: alert only
+    INTERVENE = "intervene"  # risk is high and the prediction is trusted: the MPC corrects
+
+
+@dataclass(frozen=True, slots=True)
+class Risk:
+    """The risk monitor's estimate at one tick.
+
+    Attributes:
+        time_s: the tick.
+        p_collision: share of the predicted driver trajectories (samples, or the chosen
+            expert's mean spread by its estimated error) whose footprint overlaps a road
+            user's predicted footprint at some horizon, in [0, 1].
+        p_collision_hold: the same for the driver's current input held over the horizon.
+        min_ttc_s: the smaller of the constant-velocity time-to-collision and the first
+            horizon at which the predicted mean trajectory overlaps a road user
+            (``inf`` when neither happens within the horizon).
+        hold_ttc_s: first horizon at which the held-input rollout overlaps (``inf`` if none).
+        confidence: share of the horizons up to the first conflict (all horizons when there
+            is none) at which the arbiter trusts its chosen expert, in [0, 1].
+        worst_user: id of the road user most often hit by the predicted trajectories
+            ('' when none).
+        n_users: road users considered (finite position, within range).
+        prediction_valid: False when the prediction was missing or not finite; then
+            ``p_collision`` is the held-input figure and ``confidence`` is 0.
+    """
+
+    time_s: float
+    p_collision: float
+    p_collision_hold: float
+    min_ttc_s: float
+    hold_ttc_s: float
+    confidence: float
+    worst_user: str = ""
+    n_users: int = 0
+    prediction_valid: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("p_collision", "p_collision_hold", "confidence"):
+            v = getattr(self, name)
+            if not (0.0 <= v <= 1.0):
+                raise ValueError(f"Risk.{name} must be in [0, 1], got {v}")
+        for name in ("min_ttc_s", "hold_ttc_s"):
+            v = getattr(self, name)
+            if math.isnan(v) or v < 0.0:
+                raise ValueError(f"Risk.{name} must be >= 0 (inf allowed), got {v}")
+
+
+@dataclass(frozen=True, slots=True)
+class Decision:
+    """The gate's verdict at one tick, with the inputs it was made from.
+
+    Attributes:
+        time_s: the tick.
+        action: PASS, WARN or INTERVENE.
+        risk: the risk estimate the decision was made from.
+        risk_high: the risk crossed the gate's onset thresholds this tick.
+        risk_low: the risk is below the gate's release thresholds this tick.
+        confident: the prediction's confidence reached the gate's threshold.
+        reason: a short human-readable reason ('onset', 'hold', 'release', ...).
+    """
+
+    time_s: float
+    action: GateAction
+    risk: Risk
+    risk_high: bool
+    risk_low: bool
+    confident: bool
+    reason: str = ""
+
+    def as_record(self) -> dict[str, float | str]:
+        """Flat record of the decision and its inputs, for logs (inf kept as inf)."""
+        r = self.risk
+        return {"time_s": self.time_s, "action": str(self.action), "reason": self.reason,
+                "p_collision": r.p_collision, "p_collision_hold": r.p_collision_hold,
+                "min_ttc_s": r.min_ttc_s, "hold_ttc_s": r.hold_ttc_s,
+                "confidence": r.confidence, "risk_high": float(self.risk_high),
+                "risk_low": float(self.risk_low), "confident": float(self.confident),
+                "worst_user": r.worst_user, "n_users": float(r.n_users),
+                "prediction_valid": float(r.prediction_valid)}
+
+
+class MpcStatus(enum.StrEnum):
+    """How the MPC's command was obtained."""
+
+    SOLVED = "solved"  # optimal with every soft constraint met (slack ~ 0)
+    SOFT = "soft"  # optimal only by using slack on a safety or road constraint
+    SHIFTED = "shifted"  # solver failed: the last good plan, shifted by the ticks since
+    FALLBACK = "fallback"  # solver failed and no plan to reuse: brake while holding the lane
+
+
+@dataclass(frozen=True, slots=True)
+class Intervention:
+    """One tick of the co-pilot's correction.
+
+    Attributes:
+        time_s: the tick.
+        status: how the command was obtained.
+        driver: what the driver's input would have applied.
+        command: what the co-pilot applies instead (finite, within the vehicle's bounds).
+        magnitude: |delta - delta_driver| + |accel - accel_driver| / 10 (rad, and m/s^2
+            scaled so that 1 m/s^2 weighs like 0.1 rad); integrate over time for the KPI.
+        solver_status: the solver's own return status ('' when it did not run).
+        iterations: solver iterations (0 when it did not run).
+        max_slack: largest slack used by the solution (0 when hard constraints held).
+        solve_s: wall-clock seconds of the solve (diagnostics only: never in summaries that
+            must be bit-identical).
+    """
+
+    time_s: float
+    status: MpcStatus
+    driver: AppliedControl
+    command: AppliedControl
+    magnitude: float
+    solver_status: str = ""
+    iterations: int = 0
+    max_slack: float = 0.0
+    solve_s: float = 0.0

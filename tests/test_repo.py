@@ -45,6 +45,13 @@ def test_only_sumo_module_imports_libsumo() -> None:
     assert offenders == []
 
 
+def test_only_control_imports_casadi() -> None:
+    offenders = [p for p in (ROOT / "testbed").rglob("*.py")
+                 if ("import casadi" in p.read_text() or "from casadi" in p.read_text())
+                 and "control" not in p.parts]
+    assert offenders == []
+
+
 def test_only_predict_imports_torch() -> None:
     offenders = [p for p in (ROOT / "testbed").rglob("*.py")
                  if ("import torch" in p.read_text() or "from torch" in p.read_text())

@@ -1,0 +1,238 @@
+"""The co-pilot of parallel autonomy: predictor, risk monitor, gate and MPC behind the
+loop's one verb, ``correct``.
+
+Per tick: predict where the driver is taking the car (the sensor frame handed over with
+``observe``), assess the risk of that and of the held input, let the gate decide, and on
+INTERVENE solve the MPC for the smallest correction; on any solver failure fall back
+(shifted last plan, then brake in lane). Every decision and every correction is kept
+(``decisions``, ``interventions``) for the episode log, with counts in ``summary()``.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from testbed.control.corridor import Corridor
+from testbed.control.fallback import (
+    DEFAULT_FALLBACK,
+    FallbackConfig,
+    accel_bounds,
+    brake_in_lane,
+    clamp,
+    shifted_plan,
+)
+from testbed.control.gate import DEFAULT_GATE, Gate, GateConfig
+from testbed.control.motion import ConstantVelocity, OdometryPredictor, UserMotion
+from testbed.control.mpc import DEFAULT_MPC, QP_PIQP, Mpc, MpcConfig, SolverConfig
+from testbed.control.risk import DEFAULT_RISK, RiskConfig, RiskMonitor
+from testbed.datatypes import (
+    AppliedControl,
+    Decision,
+    DriverInput,
+    FloatArray,
+    GateAction,
+    Intervention,
+    MpcStatus,
+    Prediction,
+    SensorFrame,
+    WorldState,
+)
+from testbed.loop.episode import CoPilot
+from testbed.sim.dynamics import DEFAULT_VEHICLE, VehicleParams
+
+
+class Reference(enum.StrEnum):
+    """What the MPC stays close to."""
+
+    HOLD = "hold"  # the driver's current input, held over the horizon
+    PREDICTED = "predicted"  # the inputs implied by the predicted trajectory
+
+
+@dataclass(frozen=True, slots=True)
+class CoPilotConfig:
+    """Everything the co-pilot is configured by (variants with ``dataclasses.replace``)."""
+
+    risk: RiskConfig = DEFAULT_RISK
+    gate: GateConfig = DEFAULT_GATE
+    mpc: MpcConfig = DEFAULT_MPC
+    solver: SolverConfig = QP_PIQP
+    fallback: FallbackConfig = DEFAULT_FALLBACK
+    reference: Reference = Reference.HOLD
+    tick_s: float = 0.1
+
+    def __post_init__(self) -> None:
+        if self.tick_s <= 0:
+            raise ValueError("CoPilotConfig.tick_s must be > 0")
+
+
+DEFAULT_COPILOT = CoPilotConfig()
+
+
+class Predictor:
+    """Anything with ``predict(world, frame) -> Prediction`` (e.g. OdometryPredictor)."""
+
+    def predict(self, world: WorldState, frame: SensorFrame | None) -> Prediction:
+        raise NotImplementedError
+
+
+def magnitude(a: AppliedControl, b: AppliedControl) -> float:
+    """|delta_a - delta_b| + |accel_a - accel_b| / 10 (see ``Intervention.magnitude``)."""
+    return (abs(a.road_wheel_angle_rad - b.road_wheel_angle_rad)
+            + abs(a.accel_mps2 - b.accel_mps2) / 10.0)
+
+
+@dataclass
+class ParallelAutonomy(CoPilot):
+    """The assisted-mode co-pilot of one episode.
+
+    Attributes:
+        config: settings.
+        vehicle: the ego's dynamics and bounds.
+        corridor: the route's corridor (``Corridor.from_route(setup.route)``), or None.
+        predictor: the ego's trajectory predictor (odometry stand-in by default).
+        motion: the other road users' motion model (constant velocity by default).
+    """
+
+    config: CoPilotConfig = DEFAULT_COPILOT
+    vehicle: VehicleParams = DEFAULT_VEHICLE
+    corridor: Corridor | None = None
+    predictor: Predictor | OdometryPredictor = field(default_factory=OdometryPredictor)
+    motion: UserMotion = field(default_factory=ConstantVelocity)
+    decisions: list[Decision] = field(default_factory=list, init=False)
+    interventions: list[Intervention] = field(default_factory=list, init=False)
+    _frame: SensorFrame | None = field(default=None, init=False)
+    _prev: AppliedControl | None = field(default=None, init=False)
+    _plan: FloatArray | None = field(default=None, init=False)
+    _plan_age: int = field(default=0, init=False)
+
+    def __post_init__(self) -> None:
+        self.monitor = RiskMonitor(self.config.risk, self.motion, self.vehicle)
+        self.gate = Gate(self.config.gate)
+        self.mpc = Mpc(self.config.mpc, self.vehicle, self.config.solver)
+
+    def reset(self) -> None:
+        """A new episode (the MPC stays built)."""
+        self.gate.reset()
+        self.mpc.reset()
+        self.decisions.clear()
+        self.interventions.clear()
+        self._frame, self._prev, self._plan, self._plan_age = None, None, None, 0
+
+    def observe(self, frame: SensorFrame) -> None:
+        """This tick's sensor frame, for the predictor (call before ``correct``)."""
+        self._frame = frame
+
+    def correct(self, world: WorldState, driver: DriverInput, control: AppliedControl
+                ) -> AppliedControl:
+        try:
+            prediction: Prediction | None = self.predictor.predict(world, self._frame)
+        except ValueError:  # non-finite sensor values the predictor refuses
+            prediction = None
+        self._frame = None
+        risk = self.monitor.assess(world, prediction, control)
+        decision = self.gate.decide(risk)
+        self.decisions.append(decision)
+        if decision.action is GateAction.INTERVENE:
+            cmd = self._intervene(world, control, prediction)
+        else:
+            self.mpc.reset()
+            self._plan = None
+            lo, hi = accel_bounds(world.ego.speed_mps, self.vehicle)
+            lock = self.vehicle.max_road_wheel_angle_rad
+            cmd = AppliedControl(min(max(control.road_wheel_angle_rad, -lock), lock),
+                                 min(max(control.accel_mps2, lo), hi))
+        self._prev = cmd
+        return cmd
+
+    def _intervene(self, world: WorldState, control: AppliedControl,
+                   prediction: Prediction | None) -> AppliedControl:
+        cfg, vp = self.config, self.vehicle
+        mc = cfg.mpc
+        ego = world.ego
+        prev = self._prev if self._prev is not None else control
+        times = np.asarray((np.arange(mc.steps) + 1) * mc.dt_s, dtype=np.float64)
+        users = self.monitor.forecast(world, times)
+        ref = self._reference(world, control, prediction)
+        sol = self.mpc.solve(ego, prev, ref, users, self.corridor)
+        if sol.ok:
+            status = MpcStatus.SOLVED if sol.max_slack <= mc.slack_tol else MpcStatus.SOFT
+            cmd = clamp(sol.command.road_wheel_angle_rad, sol.command.accel_mps2, ego, prev,
+                        vp, mc.dt_s, mc.max_jerk_mps3)
+            self._plan, self._plan_age = sol.inputs.copy(), 0
+        else:
+            self._plan_age += 1
+            shifted = shifted_plan(self._plan, self._plan_age, ego, prev, vp, mc.dt_s,
+                                   mc.max_jerk_mps3, cfg.fallback)
+            if shifted is not None:
+                status, cmd = MpcStatus.SHIFTED, shifted
+            else:
+                status = MpcStatus.FALLBACK
+                cmd = brake_in_lane(ego, prev, self.corridor, vp, mc.dt_s, mc.max_jerk_mps3,
+                                    cfg.fallback)
+        self.interventions.append(Intervention(
+            world.time_s, status, control, cmd, magnitude(cmd, control), sol.solver_status,
+            sol.iterations, sol.max_slack if math.isfinite(sol.max_slack) else -1.0,
+            sol.solve_s))
+        return cmd
+
+    def _reference(self, world: WorldState, control: AppliedControl,
+                   prediction: Prediction | None) -> FloatArray:
+        n = self.config.mpc.steps
+        hold = np.tile([control.road_wheel_angle_rad, control.accel_mps2], (n, 1))
+        if self.config.reference is Reference.HOLD or prediction is None:
+            return hold
+        implied = inputs_from_path(prediction, world.ego.speed_mps, self.config.mpc.dt_s, n,
+                                   self.vehicle)
+        return implied if implied is not None else hold
+
+    def summary(self) -> dict[str, object]:
+        """Counts of the episode: interventions (onsets), intervention_s,
+        intervention_magnitude (integral of the magnitude over time), warnings (onsets),
+        mpc {solves, p50_ms, p99_ms, failures, fallbacks, soft}."""
+        actions = [d.action for d in self.decisions]
+        onsets = {a: sum(1 for i, x in enumerate(actions)
+                         if x is a and (i == 0 or actions[i - 1] is not a)) for a in GateAction}
+        solve_ms = np.array([iv.solve_s * 1e3 for iv in self.interventions
+                             if iv.solver_status != ""])
+        by = {s: sum(1 for iv in self.interventions if iv.status is s) for s in MpcStatus}
+        dt = self.config.tick_s
+        return {
+            "interventions": onsets[GateAction.INTERVENE],
+            "intervention_s": round(len(self.interventions) * dt, 6),
+            "intervention_magnitude": float(sum(iv.magnitude for iv in self.interventions) * dt),
+            "warnings": onsets[GateAction.WARN],
+            "mpc": {"solves": len(self.interventions),
+                    "p50_ms": float(np.percentile(solve_ms, 50)) if len(solve_ms) else None,
+                    "p99_ms": float(np.percentile(solve_ms, 99)) if len(solve_ms) else None,
+                    "failures": by[MpcStatus.SHIFTED] + by[MpcStatus.FALLBACK],
+                    "fallbacks": by[MpcStatus.FALLBACK], "shifted": by[MpcStatus.SHIFTED],
+                    "soft": by[MpcStatus.SOFT]},
+        }
+
+
+def inputs_from_path(prediction: Prediction, speed_mps: float, dt_s: float, steps: int,
+                     vp: VehicleParams) -> FloatArray | None:
+    """[steps, 2] (delta, a) that the predicted mean path implies, or None when it is not
+    finite. Curvature from the heading change per arc length, acceleration from the
+    speed change per step; both resampled at the MPC's steps."""
+    xy = np.vstack([[0.0, 0.0], prediction.best_xy])
+    t = np.concatenate([[0.0], prediction.horizons_s])
+    if not np.all(np.isfinite(xy)):
+        return None
+    d = np.diff(xy, axis=0)
+    ds = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-6)
+    heading = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+    speed = ds / np.diff(t)
+    tm = 0.5 * (t[1:] + t[:-1])
+    kappa = np.gradient(heading) / ds
+    accel = np.gradient(speed, tm)
+    ts = (np.arange(steps) + 0.5) * dt_s
+    delta = np.arctan(vp.wheelbase_m * np.interp(ts, tm, kappa))
+    a = np.interp(ts, tm, accel)
+    out = np.stack([delta, a], axis=-1)
+    moving = speed_mps > 0.5
+    return out if np.all(np.isfinite(out)) and moving else None

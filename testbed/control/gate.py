@@ -1,0 +1,94 @@
+"""The gate: PASS, WARN or INTERVENE per tick, with hysteresis so that interventions do
+not chatter.
+
+Onset needs the risk to be high (collision probability or time-to-collision past the
+onset thresholds); release needs it to be low (past the release thresholds, which sit
+on the safe side of the onset ones) for ``release_ticks`` ticks in a row, and not before
+``min_on_ticks`` ticks of the episode's current action. Between the two bands the
+current action holds. A WARN turns into INTERVENE as soon as the prediction is trusted;
+an INTERVENE is kept until release even if the confidence drops meanwhile (committing
+to a correction is safer than dropping it mid-manoeuvre).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from testbed.datatypes import Decision, GateAction, Risk
+
+
+@dataclass(frozen=True, slots=True)
+class GateConfig:
+    """Thresholds of the gate.
+
+    Attributes:
+        p_on, p_off: collision probability at or above which risk is high / at or below
+            which it is low.
+        ttc_on_s, ttc_off_s: time-to-collision at or below which risk is high / above
+            which it is low (with ``p_off``).
+        min_confidence: confidence at or above which the prediction is trusted.
+        min_on_ticks: ticks a WARN or INTERVENE lasts at least.
+        release_ticks: consecutive low-risk ticks before going back to PASS.
+    """
+
+    p_on: float = 0.3
+    p_off: float = 0.1
+    ttc_on_s: float = 1.0
+    ttc_off_s: float = 2.0
+    min_confidence: float = 0.8
+    min_on_ticks: int = 5
+    release_ticks: int = 3
+
+    def __post_init__(self) -> None:
+        if not (0.0 <= self.p_off < self.p_on <= 1.0):
+            raise ValueError("GateConfig: need 0 <= p_off < p_on <= 1")
+        if not (0.0 <= self.ttc_on_s < self.ttc_off_s):
+            raise ValueError("GateConfig: need 0 <= ttc_on_s < ttc_off_s")
+        if not (0.0 <= self.min_confidence <= 1.0):
+            raise ValueError("GateConfig.min_confidence must be in [0, 1]")
+        if self.min_on_ticks < 1 or self.release_ticks < 1:
+            raise ValueError("GateConfig: min_on_ticks and release_ticks must be >= 1")
+
+
+DEFAULT_GATE = GateConfig()
+
+
+@dataclass
+class Gate:
+    """Decides per tick (``decide``); holds the hysteresis state of one episode."""
+
+    config: GateConfig = DEFAULT_GATE
+    action: GateAction = field(default=GateAction.PASS, init=False)
+    _ticks_in_action: int = field(default=0, init=False)
+    _low_ticks: int = field(default=0, init=False)
+
+    def reset(self) -> None:
+        """Back to PASS (a new episode)."""
+        self.action, self._ticks_in_action, self._low_ticks = GateAction.PASS, 0, 0
+
+    def decide(self, risk: Risk) -> Decision:
+        """The action for this tick, given the risk monitor's estimate."""
+        c = self.config
+        p = risk.p_collision if math.isfinite(risk.p_collision) else 1.0
+        ttc = risk.min_ttc_s if not math.isnan(risk.min_ttc_s) else 0.0
+        high = p >= c.p_on or ttc <= c.ttc_on_s
+        low = p <= c.p_off and ttc > c.ttc_off_s
+        confident = risk.prediction_valid and risk.confidence >= c.min_confidence
+        self._low_ticks = self._low_ticks + 1 if low else 0
+        self._ticks_in_action += 1
+        prev = self.action
+        if prev is GateAction.PASS:
+            if high:
+                new, reason = (GateAction.INTERVENE if confident else GateAction.WARN), "onset"
+            else:
+                new, reason = prev, ""
+        elif (self._low_ticks >= c.release_ticks and self._ticks_in_action > c.min_on_ticks):
+            new, reason = GateAction.PASS, "release"
+        elif prev is GateAction.WARN and high and confident:
+            new, reason = GateAction.INTERVENE, "confident"
+        else:
+            new, reason = prev, "hold"
+        if new is not prev:
+            self.action, self._ticks_in_action = new, 0
+        return Decision(risk.time_s, new, risk, high, low, confident, reason)

@@ -1,0 +1,192 @@
+"""Risk monitor: how likely the driver's predicted trajectory, and the driver's current
+input held, run into another road user's predicted footprint within the horizon."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from testbed.control.motion import (
+    ConstantVelocity,
+    UserForecast,
+    UserMotion,
+    ego_path_map,
+    sanitise_users,
+)
+from testbed.datatypes import AppliedControl, FloatArray, Prediction, Risk, WorldState
+from testbed.sim.dynamics import DEFAULT_VEHICLE, VehicleParams, step_bicycle
+from testbed.sim.geometry import boxes_overlap, time_to_collision
+
+#: boxes_overlap broadcasts over its first box too (typed for scalars).
+_overlap: Any = boxes_overlap
+
+#: E||e|| of a 2-D isotropic Gaussian is sigma * sqrt(pi / 2): the per-axis spread that
+#: matches an expected L2 error.
+_L2_TO_SIGMA = 1.0 / math.sqrt(math.pi / 2.0)
+
+
+@dataclass(frozen=True, slots=True)
+class RiskConfig:
+    """Settings of the risk monitor.
+
+    Attributes:
+        spread_samples: trajectories drawn around the chosen expert's mean when the
+            prediction has no samples (fixed draws: the monitor is deterministic).
+        range_m: road users farther than this from the ego are ignored.
+        margin_m: added to each footprint's length and width.
+        ttc_horizon_s: horizon of the constant-velocity time-to-collision.
+    """
+
+    spread_samples: int = 64
+    range_m: float = 80.0
+    margin_m: float = 0.2
+    ttc_horizon_s: float = 3.0
+
+    def __post_init__(self) -> None:
+        if self.spread_samples < 1 or self.range_m <= 0 or self.margin_m < 0:
+            raise ValueError("RiskConfig: spread_samples >= 1, range_m > 0, margin_m >= 0")
+        if self.ttc_horizon_s <= 0:
+            raise ValueError("RiskConfig.ttc_horizon_s must be > 0")
+
+
+DEFAULT_RISK = RiskConfig()
+
+
+def _finite_prediction(p: Prediction | None) -> bool:
+    return p is not None and bool(np.all(np.isfinite(p.mean_xy)) and np.all(
+        np.isfinite(p.samples_xy)) and np.all(np.isfinite(p.error_m)) and np.all(p.error_m >= 0))
+
+
+def hold_rollout(world: WorldState, control: AppliedControl, horizons_s: FloatArray,
+                 vp: VehicleParams = DEFAULT_VEHICLE) -> tuple[FloatArray, FloatArray]:
+    """Map-frame ego box centres [H, 2] and headings [H] with ``control`` held."""
+    state = world.ego
+    xy, heading = np.empty((len(horizons_s), 2)), np.empty(len(horizons_s))
+    t_prev = 0.0
+    for k, t in enumerate(horizons_s.tolist()):
+        state = step_bicycle(state, control, t - t_prev, vp)
+        t_prev = t
+        xy[k] = state.x_m, state.y_m
+        heading[k] = state.heading_rad
+    return xy, heading
+
+
+@dataclass
+class RiskMonitor:
+    """Estimates the collision probability and time-to-collision every tick (``assess``).
+
+    Attributes:
+        config: settings.
+        motion: the road users' motion model (constant velocity by default).
+        vehicle: the ego's dynamics, for the held-input rollout.
+    """
+
+    config: RiskConfig = DEFAULT_RISK
+    motion: UserMotion = field(default_factory=ConstantVelocity)
+    vehicle: VehicleParams = DEFAULT_VEHICLE
+    _z: FloatArray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        # Fixed standard-normal draws (one offset per trajectory, scaled per horizon by the
+        # estimated error): the monitor gives the same answer for the same inputs.
+        self._z = np.random.default_rng(0).standard_normal((self.config.spread_samples, 2))
+
+    def forecast(self, world: WorldState, times_s: FloatArray) -> UserForecast:
+        """The road users within range, forecast at ``times_s``."""
+        others = world.others
+        fc = self.motion.forecast(others, times_s)
+        if len(fc) == 0:
+            return fc
+        d = np.hypot(fc.xy_m[:, 0, 0] - world.ego.x_m, fc.xy_m[:, 0, 1] - world.ego.y_m)
+        near = np.nonzero(d <= self.config.range_m)[0]
+        return UserForecast(tuple(fc.ids[i] for i in near.tolist()), fc.xy_m[near],
+                            fc.heading_rad[near], fc.length_m[near], fc.width_m[near])
+
+    def _overlaps(self, world: WorldState, fc: UserForecast, xy: FloatArray,
+                  heading: FloatArray) -> np.ndarray:
+        """[K, H, M] overlap of K ego trajectories ([K, H, 2], [K, H]) with the users."""
+        m = self.config.margin_m
+        e = world.ego
+        return _overlap(xy[..., 0, None], xy[..., 1, None], heading[..., None],
+                             e.length_m + m, e.width_m + m,
+                             np.swapaxes(fc.xy_m, 0, 1), np.swapaxes(fc.heading_rad, 0, 1),
+                             fc.length_m + m, fc.width_m + m)
+
+    def assess(self, world: WorldState, prediction: Prediction | None,
+               control: AppliedControl) -> Risk:
+        """The risk of the driver's predicted trajectory and of the held input.
+
+        Args:
+            world: this tick's world.
+            prediction: the predictor's output at this tick (ego frame); None or non-finite
+                means no usable prediction (confidence 0, the held input's risk stands in).
+            control: what the driver's current input applies.
+        """
+        valid = _finite_prediction(prediction)
+        horizons = (np.asarray(prediction.horizons_s) if prediction is not None
+                    else np.round(np.arange(1, 31) * 0.1, 10))
+        fc = self.forecast(world, horizons)
+        hold_xy, hold_heading = hold_rollout(world, control, horizons, self.vehicle)
+        if len(fc) == 0:
+            conf = _confidence(prediction, len(horizons)) if valid else 0.0
+            return Risk(world.time_s, 0.0, 0.0, math.inf, math.inf, conf, "", 0, valid)
+        hold_hits = self._overlaps(world, fc, hold_xy[None], hold_heading[None])[0]  # [H, M]
+        hold_any = hold_hits.any(axis=1)
+        hold_ttc = float(horizons[np.argmax(hold_any)]) if hold_any.any() else math.inf
+        cv_ttc = self._cv_ttc(world)
+        if not valid:
+            p_hold = self._spread_probability(world, fc, hold_xy, hold_heading, horizons,
+                                              None)[0]
+            return Risk(world.time_s, p_hold, p_hold, min(cv_ttc, hold_ttc), hold_ttc, 0.0,
+                        _worst(fc, hold_hits[None]), len(fc), False)
+        assert prediction is not None
+        sigma = prediction.best_error_m * _L2_TO_SIGMA  # [H]
+        p_hold, _ = self._spread_probability(world, fc, hold_xy, hold_heading, horizons, sigma)
+        best_xy, best_heading = ego_path_map(world, prediction.best_xy)
+        mean_hits = self._overlaps(world, fc, best_xy[None], best_heading[None])[0]
+        mean_any = mean_hits.any(axis=1)
+        first = int(np.argmax(mean_any)) if mean_any.any() else len(horizons) - 1
+        path_ttc = float(horizons[first]) if mean_any.any() else math.inf
+        if len(prediction.samples_xy) > 0:
+            xy, heading = ego_path_map(world, prediction.samples_xy)
+            hits = self._overlaps(world, fc, xy, heading)
+            p = float(np.mean(hits.any(axis=(1, 2))))
+        else:
+            p, hits = self._spread_probability(world, fc, best_xy, best_heading, horizons, sigma)
+        trusted = ~np.asarray(prediction.uncertain[: first + 1])
+        return Risk(world.time_s, p, p_hold, min(cv_ttc, path_ttc), hold_ttc,
+                    float(np.mean(trusted)), _worst(fc, hits), len(fc), True)
+
+    def _spread_probability(self, world: WorldState, fc: UserForecast, xy: FloatArray,
+                            heading: FloatArray, horizons: FloatArray,
+                            sigma: FloatArray | None) -> tuple[float, np.ndarray]:
+        if sigma is None:
+            hits = self._overlaps(world, fc, xy[None], heading[None])
+        else:
+            spread = xy[None] + self._z[:, None, :] * sigma[None, :, None]  # [K, H, 2]
+            hits = self._overlaps(world, fc, spread,
+                                  np.broadcast_to(heading, spread.shape[:2]))
+        return float(np.mean(hits.any(axis=(1, 2)))), hits
+
+    def _cv_ttc(self, world: WorldState) -> float:
+        _, xy, heading, speed, length, width = sanitise_users(world.others)
+        if len(xy) == 0:
+            return math.inf
+        e = world.ego
+        return time_to_collision(e.x_m, e.y_m, e.heading_rad, e.speed_mps, e.length_m,
+                                 e.width_m, xy, heading, speed, length, width,
+                                 self.config.ttc_horizon_s)
+
+
+def _confidence(prediction: Prediction | None, n: int) -> float:
+    if prediction is None:
+        return 0.0
+    return float(np.mean(~np.asarray(prediction.uncertain[:n])))
+
+
+def _worst(fc: UserForecast, hits: np.ndarray) -> str:
+    counts = hits.any(axis=1).sum(axis=0)  # [M]
+    return fc.ids[int(np.argmax(counts))] if counts.max(initial=0) > 0 else ""
