@@ -196,6 +196,9 @@ def run_sensor_bench(out: Path, quick: bool = False) -> dict[str, Any]:
     for name, r in rows.items():
         lines.append(f"| {name} | {n_users:.0f} | {r['mean_ms']:.3f} | {r['p50_ms']:.3f} | "
                      f"{r['p99_ms']:.3f} |")
+    lines += ["", f"One core, {SENSOR_SCENARIO.name}, 3 cameras at 128x96; 1-minute load "
+                  f"average of the machine while measuring: {os.getloadavg()[0]:.2f} "
+                  f"on {os.cpu_count()} cores (a loaded machine inflates every figure)."]
     out.with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return result

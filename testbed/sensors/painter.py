@@ -2,14 +2,11 @@
 
 Occlusion is the painter's algorithm: objects far to near (by their farthest box
 centre), the boxes of one object in order, back faces culled (the visible faces of a
-convex box never overlap, so their order does not matter). Before drawing, boxes that
-cannot show are dropped, in a few vectorised steps:
-    - wholly behind the near plane, beyond the draw distance, or outside the horizontal
-      field of view;
-    - hidden behind a nearer box: a box whose screen rectangle lies inside the rectangle
-      inscribed in a nearer box's largest visible side face (the trapezoid that face
-      projects to), and which lies wholly beyond that box. This is exact for what it
-      removes (it only drops boxes that would be overdrawn), so queues cost little.
+convex box never overlap, so their order does not matter). Boxes wholly behind the near
+plane, beyond the draw distance or outside the horizontal field of view are dropped
+first. (Culling boxes hidden behind nearer ones was tried and dropped: from a camera
+1.4 m up, the roofs of queued cars show over the ones in front, so it removed none in
+the 70-user bench scene and cost 0.1-0.2 ms per camera.)
 Lamps (discs) are drawn right after the faces of the box they sit on, if their face is
 visible.
 """
@@ -34,8 +31,6 @@ from testbed.sensors.projection import (
     to_pixels,
 )
 
-_SIDE_EDGES = np.array([[0, 1], [1, 2], [2, 3], [3, 0]])  # bottom corners of side faces
-
 
 def paint_boxes(img: U8Image, cam: Pinhole, rot: FloatArray, centre: FloatArray,
                 boxes: Boxes, corners: FloatArray, normals: FloatArray, colours: FloatArray,
@@ -57,11 +52,6 @@ def paint_boxes(img: U8Image, cam: Pinhole, rot: FloatArray, centre: FloatArray,
         return
     fcent = corners[shown][:, FACES].mean(axis=2)  # [n, 5, 3]
     facing = np.einsum("bfi,bfi->bf", centre - fcent, normals[shown]) > 0.0  # [n, 5]
-    hidden = _occluded(cc[shown], ahead[shown], facing, zmin[shown], zmax[shown], cam)
-    keep = ~hidden
-    shown, facing = shown[keep], facing[keep]
-    if len(shown) == 0:
-        return
     depth = np.hypot(*(boxes.xy_m[shown] - centre[:2]).T)
     obj_depth = np.zeros(int(boxes.owner.max()) + 1)
     np.maximum.at(obj_depth, boxes.owner[shown], depth)
@@ -85,35 +75,6 @@ def paint_boxes(img: U8Image, cam: Pinhole, rot: FloatArray, centre: FloatArray,
         cv2.fillConvexPoly(img, ring, col, line_type, SHIFT)
         for c_px, r_px, lcol in after.get(i, ()):
             cv2.circle(img, c_px, r_px, lcol, -1, line_type, SHIFT)
-
-
-def _occluded(cc: FloatArray, ahead: npt.NDArray[np.bool_], facing: npt.NDArray[np.bool_],
-              zmin: FloatArray, zmax: FloatArray, cam: Pinhole) -> npt.NDArray[np.bool_]:
-    """[n] True for boxes wholly hidden behind a nearer box (only boxes fully ahead)."""
-    n = len(cc)
-    if n < 2 or not ahead.any():
-        return np.zeros(n, bool)
-    zs = np.where(ahead[:, None], cc[..., 2], 1.0)
-    u = cam.f_px * cc[..., 0] / zs  # [n, 8]
-    v = cam.f_px * cc[..., 1] / zs
-    # inscribed rectangle of each visible side face: between its two vertical edges
-    a, b = _SIDE_EDGES[:, 0], _SIDE_EDGES[:, 1]
-    ua, ub = u[:, a], u[:, b]  # [n, 4]
-    top = np.maximum(v[:, a + 4], v[:, b + 4])
-    bot = np.minimum(v[:, a], v[:, b])
-    lo, hi = np.minimum(ua, ub), np.maximum(ua, ub)
-    area = np.where(facing[:, :4], (hi - lo) * np.maximum(bot - top, 0.0), -1.0)
-    best = np.argmax(area, axis=1)
-    r = np.arange(n)
-    inner = np.stack([lo[r, best], top[r, best], hi[r, best], bot[r, best]], 1)  # [n, 4]
-    outer = np.stack([u.min(1), v.min(1), u.max(1), v.max(1)], 1)
-    occluder = ahead & (area[r, best] > 4.0)
-    inside = ((outer[None, :, 0] >= inner[:, None, 0]) & (outer[None, :, 2] <= inner[:, None, 2])
-              & (outer[None, :, 1] >= inner[:, None, 1]) & (outer[None, :, 3] <= inner[:, None, 3]))
-    behind = zmax[:, None] < zmin[None, :]  # [occluder, box]
-    hidden: npt.NDArray[np.bool_] = np.any(inside & behind & occluder[:, None] & ahead[None],
-                                           axis=0)
-    return hidden
 
 
 def _lamps_after(cam: Pinhole, rot: FloatArray, centre: FloatArray, lamps: Lamps,
