@@ -98,6 +98,34 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train(args: argparse.Namespace) -> int:
+    import json
+
+    from testbed.predict.pipeline import run_training
+    from testbed.predict.train import TrainConfig
+
+    for name in ("epochs", "batch_size", "patience", "threads"):
+        if getattr(args, name) < 1:
+            raise InputError(f"--{name.replace('_', '-')}", "", "must be >= 1")
+    if not args.lr > 0:
+        raise InputError("--lr", "", f"must be positive, got {args.lr}")
+    cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
+                      patience=args.patience, seed=args.seed, threads=args.threads)
+    report = run_training(Path(args.data), Path(args.out), cfg=cfg, ablations=args.ablations)
+    print(json.dumps(report["train_s"]), f"-> {args.out}")
+    return 0
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from testbed.predict.pipeline import run_evaluation
+
+    s = run_evaluation(Path(args.model), Path(args.data), Path(args.out))
+    print(f"{s['test_samples']} test samples: L2@3s variational {s['variational_l2_3s_m']:.2f}"
+          f" m, odometry {s['odometry_l2_3s_m']:.2f} m, mixture {s['mixture_l2_3s_m']:.2f} m,"
+          f" oracle {s['oracle_l2_3s_m']:.2f} m -> {args.out}/evaluation.md")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="testbed", description=__doc__.splitlines()[0] if __doc__ else None)
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -141,6 +169,24 @@ def build_parser() -> argparse.ArgumentParser:
     ds.add_argument("--overwrite", action="store_true",
                     help="replace a different dataset already in --out")
     ds.set_defaults(func=_cmd_dataset)
+    tr = sub.add_parser("train", help="train the trajectory predictor and its confidence "
+                                      "estimator on a dataset")
+    tr.add_argument("--data", required=True, help="dataset directory (testbed dataset)")
+    tr.add_argument("--out", required=True, help="model file to write (.pt)")
+    tr.add_argument("--epochs", type=int, default=40)
+    tr.add_argument("--batch-size", type=int, default=256)
+    tr.add_argument("--lr", type=float, default=1e-3)
+    tr.add_argument("--patience", type=int, default=6, help="early-stopping epochs")
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    tr.add_argument("--ablations", action="store_true",
+                    help="also train one variant per removed input (Table I)")
+    tr.set_defaults(func=_cmd_train)
+    ev = sub.add_parser("evaluate", help="the paper's evaluation on the test split")
+    ev.add_argument("--model", required=True, help="model file")
+    ev.add_argument("--data", required=True, help="dataset directory")
+    ev.add_argument("--out", required=True, help="output directory")
+    ev.set_defaults(func=_cmd_evaluate)
     return p
 
 

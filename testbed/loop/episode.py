@@ -33,6 +33,7 @@ from testbed.drivers import MODELS
 from testbed.logs.writer import TOPIC_META, TOPIC_METRICS, TOPIC_SUMMARY, EpisodeLogWriter
 from testbed.loop.setup import EpisodeSetup
 from testbed.sensors.suite import SensorSuite
+from testbed.sim.base import World
 from testbed.sim.dynamics import DEFAULT_VEHICLE, powertrain
 from testbed.sim.geometry import TTC_HORIZON_S, boxes_overlap, time_to_collision
 
@@ -149,11 +150,15 @@ def _versions() -> dict[str, str]:
     return out
 
 
-def make_sensors(setup: EpisodeSetup, rng: np.random.Generator) -> SensorSuite:
-    """The scenario's sensor suite."""
+def make_sensors(setup: EpisodeSetup, rng: np.random.Generator, world: World) -> SensorSuite:
+    """The scenario's sensor suite; its cameras draw the world's map."""
     sc = setup.scenario
+    cams = sc.sensors.cameras
     return SensorSuite(rng, sc.step_s, DEFAULT_VEHICLE, can=sc.sensors.can, imu=sc.sensors.imu,
-                       gnss=sc.sensors.gnss, faults=sc.faults)
+                       gnss=sc.sensors.gnss, faults=sc.faults,
+                       camera=sc.sensors.camera if cams else None,
+                       geometry=world.geometry if cams else None,
+                       weather=sc.weather.condition)
 
 
 def run_episode(setup: EpisodeSetup, copilot: CoPilot | None = None,
@@ -181,8 +186,8 @@ def _run(setup: EpisodeSetup, copilot: CoPilot, log: EpisodeLogWriter | None
          ) -> EpisodeResult:
     scenario = setup.scenario
     world_rng, driver_rng, sensor_rng = _rngs(setup.seed)
-    sensors = make_sensors(setup, sensor_rng)
     world = setup.make_world(world_rng)
+    sensors = make_sensors(setup, sensor_rng, world)
     driver = MODELS.get("human")(setup.driver, setup.route, driver_rng, scenario.step_s)
     vp = DEFAULT_VEHICLE
     ticks: list[TickRecord] = []
