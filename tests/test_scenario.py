@@ -301,7 +301,8 @@ def test_unsupported_yaml_value_names_the_field(tmp_path: Path) -> None:
 def test_readme_scenario_example_is_valid() -> None:
     # the documented example must stay a valid scenario file
     readme = (REPO / "README.md").read_text()
-    block = readme.split("```yaml\n", 1)[1].split("```", 1)[0]
+    after = readme.split("Scenario files are YAML", 1)[1]
+    block = after.split("```yaml\n", 1)[1].split("```", 1)[0]
     from testbed.scenario import scenario_from_mapping
 
     sc = scenario_from_mapping(yaml.safe_load(block), "README.md")
