@@ -1,10 +1,11 @@
 name: dataset_default
 description: >
   Training data for the trajectory predictor: every library intersection, the manoeuvres
-  it offers (no U-turns), the four driver profiles and the four weathers, 9 seeds each
-  (256 points x 9 seeds = 2304 episodes; at the measured ~50 samples per episode cut
-  every 0.5 s, about 115k samples).
-seeds: 9
+  it offers (no U-turns), the four driver profiles and the four weathers, 3 seeds each
+  (256 points x 3 seeds = 768 episodes). Cut every 0.2 s (the default dataset command in
+  results/models/README.md), about 120 samples per episode: ~90k samples, of which the
+  test split (20 % of the episodes) holds ~18-20k.
+seeds: 3
 # Paired mode (driver-only and assisted with the same seed) is the battery default;
 # `testbed dataset` runs driver-only whatever this says.
 paired: true

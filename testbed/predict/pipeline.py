@@ -35,6 +35,9 @@ from testbed.predict.networks import ALL_CHILDREN, Child
 from testbed.predict.train import Prepared, TrainConfig, TrainingArrays, prepare_split, train_model
 
 ESTIMATOR_SHARE = 0.3  # of the train split's episodes
+#: train / val / test shares of the episodes: a large test split, since the evaluation
+#: must rest on >= 20k held-out samples
+SPLIT_FRACTIONS = (0.7, 0.1, 0.2)
 _FIELDS = ["past_xy", "future_xy", "can", "can_valid", "imu", "imu_valid", "images"]
 LABELS = ("intersection", "manoeuvre", "driver_profile", "weather")
 
@@ -79,12 +82,12 @@ def load_arrays(ds: Dataset, indices: npt.NDArray[np.int64], spec: ModelSpec
 
 
 def _splits(ds: Dataset) -> dict[str, npt.NDArray[np.int64]]:
-    train = ds.split("train")
+    train = ds.split("train", SPLIT_FRACTIONS)
     episodes = ds.metadata().take(train).column("episode_id").to_pylist()
     est = np.array([split_of(e, (1 - ESTIMATOR_SHARE, ESTIMATOR_SHARE, 0.0), "estimator")
                     == "val" for e in episodes], dtype=bool)
-    out = {"predictor": train[~est], "estimator": train[est], "val": ds.split("val"),
-           "test": ds.split("test")}
+    out = {"predictor": train[~est], "estimator": train[est],
+           "val": ds.split("val", SPLIT_FRACTIONS), "test": ds.split("test", SPLIT_FRACTIONS)}
     for name, idx in out.items():
         if len(idx) < 2 and name != "test":
             raise InputError(str(ds.root), "", f"the {name} split has {len(idx)} samples; "
@@ -140,7 +143,7 @@ def run_evaluation(model_path: Path, data_dir: Path, out: Path) -> dict[str, Any
     """The paper's figures for a model on the dataset's test split, written to ``out``."""
     model = TrajectoryModel.load(model_path)
     ds = _open(data_dir)
-    test = ds.split("test")
+    test = ds.split("test", SPLIT_FRACTIONS)
     if len(test) == 0:
         raise InputError(str(data_dir), "", "the test split is empty")
     arrays, labels = load_arrays(ds, test, model.spec)
