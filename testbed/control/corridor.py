@@ -65,7 +65,8 @@ class Corridor:
         from shapely.geometry import Point
 
         base = Corridor.from_polyline(route.path.points, 1.0, spacing_m)
-        boundary = route.drivable.boundary
+        area = getattr(route.drivable, "context", route.drivable)  # shapely prep() wraps it
+        boundary = area.boundary
         hw = np.array([boundary.distance(Point(x, y)) for x, y in base.points.tolist()])
         return Corridor(base.points, base.heading_rad,
                         np.clip(hw, min_half_width_m, max_half_width_m))

@@ -90,6 +90,8 @@ QP_DAQP = SolverConfig("qp", "daqp", max_iter=3)
 QP_HPIPM = SolverConfig("qp", "hpipm", max_iter=3)
 QP_PROXQP = SolverConfig("qp", "proxqp", max_iter=3)
 QP_PIQP = SolverConfig("qp", "piqp", max_iter=3)
+#: one QP per tick, no re-linearisation within the tick (plain real-time iteration)
+QP_PIQP_RTI = SolverConfig("qp", "piqp", max_iter=1)
 QP_QRQP = SolverConfig("qp", "qrqp", max_iter=3)
 
 
