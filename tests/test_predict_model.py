@@ -110,3 +110,25 @@ def test_wrong_version_and_missing_file(model: TrajectoryModel, tmp_path: Path) 
     torch.save(payload, path)
     with pytest.raises(InputError, match="does not match"):
         TrajectoryModel.load(path)
+
+
+def test_short_past_is_extended_backwards(model: TrajectoryModel) -> None:
+    # the first tick of an episode has a single past point
+    f = frame()
+    one = SensorFrame(0.0, f.can, f.imu, f.gnss, np.zeros((1, 2)), np.zeros(1), f.images)
+    xy, t = model.full_past(one)
+    assert t[0] == pytest.approx(-3.0)
+    assert len(t) == 31
+    np.testing.assert_allclose(xy[:, 0], 8.0 * t, atol=1e-12)  # straight back at 8 m/s
+    p = model.predict(one)
+    assert np.all(np.isfinite(p.mean_xy))
+
+
+def test_compiled_model_matches_eager(model: TrajectoryModel) -> None:
+    a = model.predict(frame(), torch.Generator().manual_seed(2))
+    fast = TrajectoryModel(model.spec)
+    fast.predictor.load_state_dict(model.predictor.state_dict())
+    fast.estimator.load_state_dict(model.estimator.state_dict())
+    b = fast.compile().predict(frame(), torch.Generator().manual_seed(2))
+    np.testing.assert_allclose(a.mean_xy, b.mean_xy, atol=1e-5)
+    np.testing.assert_allclose(a.error_m, b.error_m, atol=1e-5)

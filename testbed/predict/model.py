@@ -142,6 +142,19 @@ def past_coefficients(spec: ModelSpec, past_xy: npt.ArrayLike, past_t: npt.Array
     return coeffs.reshape(xy.shape[0], -1)
 
 
+class _Joint(torch.nn.Module):
+    """Both networks behind one call, so that one traced graph serves a tick."""
+
+    def __init__(self, predictor: VariationalPredictor, estimator: ConfidenceEstimator) -> None:
+        super().__init__()
+        self.predictor = predictor
+        self.estimator = estimator
+
+    def forward(self, inputs: PredictorInputs) -> tuple[torch.Tensor, ...]:
+        raw_w, means, log_std = self.predictor(inputs)
+        return raw_w, means, log_std, self.estimator(inputs)
+
+
 def _first_line(err: BaseException) -> str:
     lines = str(err).splitlines()
     return lines[0][:200] if lines else type(err).__name__
@@ -158,6 +171,7 @@ class TrajectoryModel:
         self.estimator = ConfidenceEstimator(self.spec.network, experts=len(EXPERTS))
         self.meta: dict[str, Any] = dict(meta or {})
         self._horizons = torch.as_tensor(self.spec.horizons_s)
+        self._traced: Any = None
         self._future_matrix = torch.as_tensor(
             self.spec.future_basis.matrix(self.spec.horizons_s))  # [H, degree + 1]
 
@@ -177,9 +191,27 @@ class TrajectoryModel:
         return PredictorInputs(torch.as_tensor(np.asarray(past_coeffs, dtype=np.float32)),
                                can_t, imu_t, img_t)
 
+    def full_past(self, frame: SensorFrame) -> tuple[FloatArray, FloatArray]:
+        """The frame's past trajectory over the whole past window.
+
+        Early in an episode the buffer is shorter than the window the model was trained on
+        (training samples always have a full past); the missing part is extrapolated
+        backwards at the current speed along the current heading.
+        """
+        xy, t = frame.past_xy_ego, frame.past_times_s
+        if t[0] <= -self.spec.past_s + 1e-6:
+            return xy, t
+        speed = frame.imu.speed_mps if frame.imu.valid else frame.can.wheel_speed_mps
+        speed = speed if math.isfinite(speed) else 0.0
+        n_missing = max(1, round((self.spec.past_s + t[0]) / self.spec.step_s))
+        t_fill = t[0] - self.spec.step_s * np.arange(n_missing, 0, -1)  # [M], before t[0]
+        xy_fill = xy[0] + np.outer(speed * (t_fill - t[0]), [1.0, 0.0])  # [M, 2]
+        return np.concatenate([xy_fill, xy]), np.concatenate([t_fill, t])
+
     def frame_inputs(self, frame: SensorFrame) -> PredictorInputs:
         """Inputs of one online sensor frame (batch of 1)."""
-        past = past_coefficients(self.spec, frame.past_xy_ego[None], frame.past_times_s)
+        past_xy, past_t = self.full_past(frame)
+        past = past_coefficients(self.spec, past_xy[None], past_t)
         can = [[frame.can.steering_wheel_angle_rad, frame.can.gas]]
         imu = [[frame.imu.yaw_rate_radps, frame.imu.speed_mps]]
         w, h = self.spec.image_size
@@ -207,24 +239,50 @@ class TrajectoryModel:
 
     # -- online -----------------------------------------------------------------------------
     def eval(self) -> TrajectoryModel:
+        """Evaluation mode for both networks (drops the traced copies, see ``compile``)."""
         self.predictor.eval()
         self.estimator.eval()
+        self._traced = None
+        return self
+
+    def compile(self) -> TrajectoryModel:
+        """Trace and freeze both networks for batch-1 online use (about 10x faster than
+        eager at batch 1: the cost there is Python overhead, not arithmetic)."""
+        import warnings
+
+        self.eval()
+        w, h = self.spec.image_size
+        example = PredictorInputs(torch.zeros(1, self.spec.network.past_dim), torch.zeros(1, 2),
+                                  torch.zeros(1, 2),
+                                  torch.zeros(1, len(CAMERAS), 3, h, w, dtype=torch.uint8))
+        with torch.no_grad(), warnings.catch_warnings():
+            # torch 2.13 deprecates jit.trace for torch.export, which is not faster here
+            warnings.simplefilter("ignore", DeprecationWarning)
+            self._traced = torch.jit.freeze(torch.jit.trace(
+                _Joint(self.predictor, self.estimator).eval(), (example,)))
         return self
 
     @torch.no_grad()
     def predict(self, frame: SensorFrame, generator: torch.Generator | None = None
                 ) -> Prediction:
-        """Both experts, the estimator's error curves and the arbiter's choice."""
-        self.eval()
+        """Both experts, the estimator's error curves and the arbiter's choice.
+
+        Call ``eval()`` (done by ``load``) or ``compile()`` first; training mode would give
+        dropout-noisy predictions.
+        """
         inputs = self.frame_inputs(frame)
-        raw_w, means, log_std = self.predictor(inputs)
+        if self._traced is not None:
+            raw_w, means, log_std, est = self._traced(inputs)
+        else:
+            raw_w, means, log_std = self.predictor(inputs)
+            est = self.estimator(inputs)
         mean, _ = mixture_moments(raw_w, means, log_std)
         var_xy = self.positions(mean)[0].double().numpy()  # [H, 2]
         speed = frame.imu.speed_mps if frame.imu.valid else frame.can.wheel_speed_mps
         yaw = frame.imu.yaw_rate_radps if frame.imu.valid else 0.0
         speed = speed if math.isfinite(speed) else 0.0
         odo_xy = self.odometry([speed], [yaw])[0]  # [H, 2]
-        coeffs = self.estimator(inputs)[0].double().numpy()  # [E, 3]
+        coeffs = est[0].double().numpy()  # [E, 3]
         choice = choose_experts(coeffs, self.spec.horizons_s, self.spec.threshold_m)
         errors = np.maximum(coeffs @ np.stack([np.ones_like(self.spec.horizons_s),
                                                self.spec.horizons_s,
