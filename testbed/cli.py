@@ -29,18 +29,48 @@ def _cmd_run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise InputError("--out", "", f"{out} exists and is not a directory")
-    setup = prepare(Path(args.scenario), seed=args.seed,
-                    mode=Mode(args.mode) if args.mode else None,
-                    backend=Backend(args.backend) if args.backend else None)
+    if args.paired and args.mode:
+        raise InputError("--paired", "", "runs both modes; it cannot be combined with "
+                                         f"--mode {args.mode}")
+    if args.model and not (args.paired or args.mode == Mode.ASSISTED.value):
+        raise InputError("--model", "", "the predictor model needs --mode assisted or "
+                                        "--paired")
+    model = Path(args.model) if args.model else None
+    common = {"seed": args.seed, "backend": Backend(args.backend) if args.backend else None}
+    if args.paired:
+        from testbed.loop.paired import run_paired
+
+        # Both prepared (every input checked) before anything runs or is written.
+        d_setup = prepare(Path(args.scenario), mode=Mode.DRIVER_ONLY, **common)
+        a_setup = prepare(Path(args.scenario), mode=Mode.ASSISTED, model=model, **common)
+        out.mkdir(parents=True, exist_ok=True)
+        rec = run_paired(d_setup, a_setup, out)
+        for side in ("driver_only", "assisted"):
+            r = rec[side]
+            print(f"{side.replace('_', '-')}: {r['outcome']}"
+                  + (f" with {r['collision_with']}" if r["collision_with"] else "")
+                  + f", min TTC {r['min_ttc_s']} s")
+        print(f"prevented {rec['prevented']}, induced {rec['induced']}, "
+              f"{rec['interventions']} interventions ({rec['intervention_s']} s), "
+              f"lead time {rec['lead_time_s']} s")
+        print(f"results in {out}/ (driver-only/, assisted/, paired.json)")
+        return 0
+    setup = prepare(Path(args.scenario), mode=Mode(args.mode) if args.mode else None,
+                    model=model, **common)
     out.mkdir(parents=True, exist_ok=True)
     # The log is written while the episode runs: .episode.mcap.partial until it finished.
     result = run_episode(setup, log_path=out / "episode.mcap")
     write_outputs(setup, result, out)
     s = result.summary
-    print(f"{s['scenario']} seed {s['seed']} ({s['driver_profile']}, {s['manoeuvre']}): "
-          f"{s['outcome']}" + (f" with {s['collision_with']}" if s["collision_with"] else "")
+    print(f"{s['scenario']} seed {s['seed']} ({s['driver_profile']}, {s['manoeuvre']}, "
+          f"{s['mode']}): {s['outcome']}"
+          + (f" with {s['collision_with']}" if s["collision_with"] else "")
           + f", min TTC {s['min_ttc_s']} s, {s['duration_s']} s, {s['distance_m']} m")
-    print(f"results in {out}/ (summary.json, episode.mcap, trace.csv, trajectory.png)")
+    if "interventions" in s:
+        print(f"co-pilot ({s['predictor']}): {s['interventions']} interventions "
+              f"({s['intervention_s']} s), {s['warnings']} warnings")
+    print(f"results in {out}/ (summary.json, timing.json, episode.mcap, trace.csv, "
+          "trajectory.png)")
     return 0
 
 
@@ -51,6 +81,12 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         from testbed.bench import run_sensor_bench
 
         run_sensor_bench(Path(args.out), quick=args.quick)
+        return 0
+    if args.predictor:
+        from testbed.bench import run_predictor_bench
+
+        run_predictor_bench(Path(args.out), Path(args.model) if args.model else None,
+                            quick=args.quick)
         return 0
     run_bench(Path(args.out), quick=args.quick)
     return 0
@@ -137,6 +173,12 @@ def build_parser() -> argparse.ArgumentParser:
                      help="default: the scenario's assistance.mode")
     run.add_argument("--backend", choices=[b.value for b in Backend], default=None)
     run.add_argument("--out", required=True, help="output directory")
+    run.add_argument("--paired", action="store_true",
+                     help="run driver-only and assisted from the same seed into "
+                          "DIR/driver-only/, DIR/assisted/ and DIR/paired.json")
+    run.add_argument("--model", default=None,
+                     help="trained predictor file for the co-pilot (default: the "
+                          "scenario's assistance.model, else the odometry stand-in)")
     run.set_defaults(func=_cmd_run)
     cal = sub.add_parser("calibrate", help="collision and hazard rates of driver profiles")
     cal.add_argument("scenarios", nargs="+", help="scenario YAML files")
@@ -150,6 +192,10 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--quick", action="store_true", help="a short run (smoke test)")
     bench.add_argument("--sensors", action="store_true",
                        help="measure the sensor suite with the three cameras instead")
+    bench.add_argument("--predictor", action="store_true",
+                       help="measure one online prediction at batch 1 instead")
+    bench.add_argument("--model", default=None, help="model file for --predictor "
+                                                     "(default: an untrained model)")
     bench.set_defaults(func=_cmd_bench)
     renders = sub.add_parser("renders", help="camera contact sheets of every library "
                                              "intersection and weather")
