@@ -60,7 +60,8 @@ def plot_trajectory(setup: EpisodeSetup, result: EpisodeResult, path: Path) -> N
         for hole in g.interiors:
             ax.add_patch(PatchPolygon(list(hole.coords), closed=True, fc="white",
                                       ec="#9a9a9a", lw=0.6, zorder=0))
-    for lane in setup.net.getEdges(withInternal=False):
+    # Lane centre lines: SUMO's network only (highway-env's are in the road surface).
+    for lane in setup.net.getEdges(withInternal=False) if setup.net is not None else ():
         for ln in lane.getLanes():
             xs, ys = zip(*ln.getShape(), strict=True)
             ax.plot(xs, ys, color="white", lw=0.5, ls=(0, (4, 4)), zorder=1)

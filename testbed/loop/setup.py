@@ -17,6 +17,7 @@ from testbed.drivers import PROFILES, DriverParams
 from testbed.errors import InputError
 from testbed.scenario import Backend, Mode, Scenario, load_scenario
 from testbed.sim.base import BACKENDS, World
+from testbed.sim.highway_map import HighwayRoad, check_scenario
 from testbed.sim.network import (
     BuiltNetwork,
     build_library_network,
@@ -30,19 +31,29 @@ from testbed.sim.traffic import approach_edge, background_flows
 
 @dataclass(frozen=True)
 class EpisodeSetup:
-    """A validated episode: scenario, seed, mode, network, route and driver parameters."""
+    """A validated episode: scenario, seed, mode, network, route and driver parameters.
+
+    Attributes:
+        network: SUMO's built network, or highway-env's road read into our map frame;
+            either way ``network.name`` is the intersection's library name.
+        net: the sumolib network (SUMO only; None for highway-env).
+    """
 
     scenario: Scenario
     seed: int
     mode: Mode
-    network: BuiltNetwork
-    net: sumolib.net.Net
+    network: BuiltNetwork | HighwayRoad
+    net: sumolib.net.Net | None
     route: EgoRoute
     driver: DriverParams
 
     def make_world(self, rng: np.random.Generator) -> World:
         """The episode's world, not started yet (``reset()`` starts it)."""
-        import testbed.sim.sumo  # noqa: F401  (registers the backend)
+        # Imported here, so each backend's simulator loads only when it is used.
+        if self.scenario.backend == Backend.HIGHWAY:
+            import testbed.sim.highway
+        else:
+            import testbed.sim.sumo  # noqa: F401  (registers the backend)
 
         world_cls = BACKENDS.get(str(self.scenario.backend))
         return world_cls(self.scenario, self.network, self.route, self.net,  # type: ignore[call-arg]
@@ -87,9 +98,6 @@ def prepare(scenario: Scenario | str | Path, *, seed: int | None = None,
     if backend is not None:
         scenario = replace(scenario, backend=backend)
     src = scenario.source or "<scenario>"
-    if scenario.backend != Backend.SUMO:
-        raise InputError(src, "backend", f"backend '{scenario.backend}' is not available yet;"
-                                         " use 'sumo'")
     mode = mode or scenario.assistance.mode
     if mode != Mode.DRIVER_ONLY:
         raise InputError(src, "mode", f"mode '{mode}' is not available yet; use 'driver-only'")
@@ -105,6 +113,9 @@ def prepare(scenario: Scenario | str | Path, *, seed: int | None = None,
         raise InputError(src, "", str(exc.args[0])) from None
     except ValueError as exc:
         raise InputError(src, "driver.params", str(exc)) from None
+    seed = scenario.seed if seed is None else seed
+    if scenario.backend == Backend.HIGHWAY:
+        return _prepare_highway(scenario, seed, mode, params)
     if scenario.network.library is not None:
         if scenario.network.library not in library_names():
             raise InputError(src, "network.library",
@@ -128,5 +139,17 @@ def prepare(scenario: Scenario | str | Path, *, seed: int | None = None,
                          f"must be at least 5 m before the stop line at "
                          f"{route.crossings[0].s_stop:.1f} m")
     background_flows(scenario, network, net)  # every flow checked before anything runs
-    return EpisodeSetup(scenario, scenario.seed if seed is None else seed, mode, network,
-                        net, route, params)
+    return EpisodeSetup(scenario, seed, mode, network, net, route, params)
+
+
+def _prepare_highway(scenario: Scenario, seed: int, mode: Mode, params: DriverParams
+                     ) -> EpisodeSetup:
+    """highway-env's intersection: what it cannot express is refused (check_scenario)."""
+    check_scenario(scenario)
+    from testbed.sim.highway import load_road
+    from testbed.sim.highway_map import build_route as build_highway_route
+
+    assert scenario.network.library is not None  # check_scenario refused user nets
+    road = load_road(scenario.network.library)
+    route = build_highway_route(road, scenario)
+    return EpisodeSetup(scenario, seed, mode, road, None, route, params)

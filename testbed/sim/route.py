@@ -325,7 +325,7 @@ def _crossing(net: sumolib.net.Net, ego_conn: sumolib.net.connection.Connection,
                 if not foe_via:
                     continue
                 foe_line = LineString(_line(net, foe_via))
-                zone = _conflict_zone(ego_line, foe_line)
+                zone = conflict_zone(ego_line, foe_line)
                 if zone is None:
                     continue
                 s_c = s_stop + zone[0]
@@ -364,7 +364,7 @@ def _first_along(line: LineString, part: object) -> float | None:
     return min(float(line.project(Point(c))) for g in geoms for c in g.coords)
 
 
-def _conflict_zone(ego_line: LineString, foe_line: LineString) -> tuple[float, float] | None:
+def conflict_zone(ego_line: LineString, foe_line: LineString) -> tuple[float, float] | None:
     """Where two movements' footprints first meet: (arc length along the ego's
     movement, along the foe's), or None if they never come within a car width.
 
