@@ -57,3 +57,10 @@ def test_only_predict_imports_torch() -> None:
                  if ("import torch" in p.read_text() or "from torch" in p.read_text())
                  and "predict" not in p.parts]
     assert offenders == []
+
+
+def test_only_highway_module_imports_highway_env() -> None:
+    offenders = [p for p in (ROOT / "testbed").rglob("*.py")
+                 if ("import highway_env" in p.read_text() or "from highway_env" in p.read_text())
+                 and p.relative_to(ROOT).as_posix() != "testbed/sim/highway.py"]
+    assert offenders == []

@@ -300,8 +300,10 @@ def drivable_area(road: HighwayRoad) -> object:
 
 
 def map_geometry(road: HighwayRoad) -> MapGeometry:
-    """What the cameras draw: lane surfaces, highway-env's painted lines, kerbs at the
-    outer borders, stop lines where the approaches meet the junction; no signals."""
+    """What the cameras draw: the road surface (one union: the junction's lanes overlap,
+    and the renderer fills even-odd), highway-env's painted lines, kerbs at the outer
+    borders, and give-way lines where the minor road's lanes enter the junction
+    (highway-env's minor road yields by priority; it has no stop signs); no signals."""
     markings: list[LaneMarking] = []
     curbs: list[FloatArray] = []
     for lane in road.lanes.values():
@@ -313,7 +315,15 @@ def map_geometry(road: HighwayRoad) -> MapGeometry:
         # Continuous right borders are the road's outer edges in highway-env's layout.
         if lane.right_line == LineKind.CONTINUOUS:
             curbs.append(lane.right)
-    stop_lines = tuple(np.array([road.incoming(k).left[-1], road.incoming(k).right[-1]])
-                       for k in sorted(road.approaches.values()))
-    return MapGeometry(road=tuple(lane.polygon for lane in road.lanes.values()),
-                       markings=tuple(markings), stop_lines=stop_lines, curbs=tuple(curbs))
+    surface = _surface(road)
+    # Slivers of float noise where lane borders meet are not holes in the road.
+    rings = [np.asarray(ring.coords, dtype=np.float64)
+             for poly in getattr(surface, "geoms", [surface])
+             for ring in (poly.exterior, *poly.interiors)
+             if ring is poly.exterior or Polygon(ring).area > 0.5]
+    incoming = [road.incoming(k) for k in sorted(road.approaches.values())]
+    top = max(lane.priority for lane in incoming)
+    give_way = tuple(np.array([lane.left[-1], lane.right[-1]]) for lane in incoming
+                     if lane.priority < top)
+    return MapGeometry(road=tuple(rings), markings=tuple(markings), curbs=tuple(curbs),
+                       give_way_lines=give_way)
