@@ -161,7 +161,8 @@ SCENARIO_ERRORS = [
      "ego: {entry: west, manoeuvre: left}\n", ["ego.manoeuvre"]),
     ("depart_past_stop_line", "name: t\nnetwork: {library: four_way_signalised}\n"
      "ego: {entry: south, manoeuvre: left, depart_pos_m: 500}\n", ["ego.depart_pos_m"]),
-    ("backend_highway_in_file", BASE + "backend: highway\n", ["backend"]),
+    ("backend_highway_in_file", BASE + "backend: highway\n",
+     ["network.library", "no highway-env counterpart"]),
     ("invalid_yaml", "name: t\nnetwork: {library: four_way_signalised\n", ["not valid YAML"]),
     ("not_a_mapping", "- 1\n- 2\n", ["mapping"]),
 ]
@@ -202,7 +203,7 @@ def test_negative_seed(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> No
 
 
 @pytest.mark.usefixtures("in_process")
-@pytest.mark.parametrize(("flag", "value"), [("--mode", "assisted"), ("--backend", "highway")])
+@pytest.mark.parametrize(("flag", "value"), [("--mode", "assisted")])
 def test_mode_or_backend_not_available_yet(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                            flag: str, value: str) -> None:
     out = tmp_path / "out"
@@ -210,6 +211,19 @@ def test_mode_or_backend_not_available_yet(tmp_path: Path, capsys: pytest.Captur
                                    str(out)])
     assert rc == 2
     assert_one_error(err, str(LIBRARY_SCENARIO), flag.removeprefix("--"), "not available")
+    assert_nothing_written(out)
+
+
+@pytest.mark.usefixtures("in_process")
+def test_backend_highway_refuses_what_it_cannot_express(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "out"
+    rc, _, err = run_main(capsys, ["run", str(LIBRARY_SCENARIO), "--backend", "highway",
+                                   "--out", str(out)])
+    assert rc == 2
+    assert_one_error(err, str(LIBRARY_SCENARIO), "network.library",
+                     "'four_way_signalised' has no highway-env counterpart",
+                     "highway supports: four_way_unsignalised")
     assert_nothing_written(out)
 
 
