@@ -74,9 +74,31 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_paired_eval(args: argparse.Namespace) -> int:
+    from testbed.battery.paired import paired_eval, table_md
+
+    for s in args.scenarios:
+        if not Path(s).is_file():
+            raise InputError(s, "", "scenario file not found")
+    if args.seeds < 1 or args.workers < 1:
+        raise InputError("--seeds/--workers", "", "must be >= 1")
+    result = paired_eval(args.scenarios, args.profile, args.seeds, args.workers,
+                         Path(args.out), name=args.name, cameras=args.cameras)
+    print(table_md(result))
+    return 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from testbed.bench import run_bench
 
+    if args.mpc:
+        from testbed.control.bench import run_mpc_bench
+
+        if args.max_ticks < 1:
+            raise InputError("--max-ticks", "", "must be >= 1")
+        print(Path(args.out).with_suffix(".md").read_text() if run_mpc_bench(
+            Path(args.out), max_ticks=args.max_ticks) else "")
+        return 0
     if args.sensors:
         from testbed.bench import run_sensor_bench
 
@@ -196,7 +218,21 @@ def build_parser() -> argparse.ArgumentParser:
                        help="measure one online prediction at batch 1 instead")
     bench.add_argument("--model", default=None, help="model file for --predictor "
                                                      "(default: an untrained model)")
+    bench.add_argument("--mpc", action="store_true",
+                       help="measure the MPC solvers on recorded driver-only ticks instead")
+    bench.add_argument("--max-ticks", type=int, default=400,
+                       help="recorded ticks solved per configuration (--mpc)")
     bench.set_defaults(func=_cmd_bench)
+    pe = sub.add_parser("paired-eval", help="driver-only against assisted over scenario "
+                                            "seeds: prevented, induced, nuisance rates")
+    pe.add_argument("scenarios", nargs="+", help="scenario YAML files")
+    pe.add_argument("--profile", default="distracted", help="driver profile")
+    pe.add_argument("--seeds", type=int, default=20, help="seeds 0..N-1 per scenario")
+    pe.add_argument("--workers", type=int, default=2)
+    pe.add_argument("--cameras", action="store_true", help="render the cameras too")
+    pe.add_argument("--name", default=None, help="output name (default paired_PROFILE)")
+    pe.add_argument("--out", required=True, help="output directory")
+    pe.set_defaults(func=_cmd_paired_eval)
     renders = sub.add_parser("renders", help="camera contact sheets of every library "
                                              "intersection and weather")
     renders.add_argument("--out", required=True, help="output directory")

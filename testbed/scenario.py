@@ -251,10 +251,38 @@ class FaultConfig:
 
 @dataclass(frozen=True, slots=True)
 class AssistanceConfig:
-    """Co-pilot settings; the mode can be overridden by ``testbed run --mode``."""
+    """Co-pilot settings; the mode can be overridden by ``testbed run --mode``.
+
+    Attributes:
+        mode: driver-only or assisted.
+        model: trained predictor file (relative to the scenario file); none: the odometry
+            stand-in predicts the driver.
+        mpc_deadline_s: wall-clock budget of an MPC solve; none (the default) keeps the
+            episode deterministic (a deadline makes outcomes depend on the machine's load).
+        p_on, ttc_on_s, min_confidence: the gate's onset thresholds (none: the defaults
+            of ``testbed.control.GateConfig``).
+    """
 
     __pydantic_config__ = _STRICT
     mode: Mode = Mode.DRIVER_ONLY
+    model: str | None = None
+    mpc_deadline_s: float | None = None
+    p_on: float | None = None
+    ttc_on_s: float | None = None
+    min_confidence: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.mpc_deadline_s is not None:
+            _positive("assistance.mpc_deadline_s", self.mpc_deadline_s)
+        for name in ("p_on", "min_confidence"):
+            v = getattr(self, name)
+            if v is not None and not (math.isfinite(v) and 0.0 < v <= 1.0):
+                raise ValueError(f"assistance.{name}: must be in (0, 1], got {v}")
+        if self.ttc_on_s is not None and not (math.isfinite(self.ttc_on_s)
+                                              and 0.0 <= self.ttc_on_s < 6.0):
+            raise ValueError(f"assistance.ttc_on_s: must be in [0, 6), got {self.ttc_on_s}")
+        if self.model is not None and not self.model.strip():
+            raise ValueError("assistance.model: must name a file")
 
 
 @dataclass(frozen=True, slots=True)

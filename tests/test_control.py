@@ -112,7 +112,7 @@ def test_high_risk_low_confidence_warns_and_does_not_intervene() -> None:
             return dataclasses.replace(p, error_m=p.error_m + 3.0,
                                        uncertain=np.ones_like(p.uncertain))
 
-    cp = _copilot()
+    cp = _copilot(gate=GateConfig(p_on=0.3))  # the wide spread lowers p below the default
     cp.predictor = Unsure()
     world, driver = left_turn_conflict()
     control = powertrain(driver, world.ego.speed_mps)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
@@ -71,12 +72,16 @@ class CoPilotConfig:
 
 DEFAULT_COPILOT = CoPilotConfig()
 
+#: Log topics of the co-pilot (JSON): every tick, and the ticks it corrects the driver.
+TOPIC_DECISION = "/copilot/decision"
+TOPIC_INTERVENTION = "/copilot/intervention"
 
-class Predictor:
-    """Anything with ``predict(world, frame) -> Prediction`` (e.g. OdometryPredictor)."""
 
-    def predict(self, world: WorldState, frame: SensorFrame | None) -> Prediction:
-        raise NotImplementedError
+class Predictor(Protocol):
+    """Anything with ``predict(world, frame) -> Prediction`` (e.g. OdometryPredictor); a
+    ValueError means no usable prediction this tick."""
+
+    def predict(self, world: WorldState, frame: SensorFrame | None) -> Prediction: ...
 
 
 def magnitude(a: AppliedControl, b: AppliedControl) -> float:
@@ -95,6 +100,7 @@ class ParallelAutonomy(CoPilot):
         corridor: the route's corridor (``Corridor.from_route(setup.route)``), or None.
         predictor: the ego's trajectory predictor (odometry stand-in by default).
         motion: the other road users' motion model (constant velocity by default).
+        predictor_label: which predictor this is, for the episode summary.
     """
 
     config: CoPilotConfig = DEFAULT_COPILOT
@@ -102,12 +108,14 @@ class ParallelAutonomy(CoPilot):
     corridor: Corridor | None = None
     predictor: Predictor | OdometryPredictor = field(default_factory=OdometryPredictor)
     motion: UserMotion = field(default_factory=ConstantVelocity)
+    predictor_label: str = "odometry-ctrv"
     decisions: list[Decision] = field(default_factory=list, init=False)
     interventions: list[Intervention] = field(default_factory=list, init=False)
     _frame: SensorFrame | None = field(default=None, init=False)
     _prev: AppliedControl | None = field(default=None, init=False)
     _plan: FloatArray | None = field(default=None, init=False)
     _plan_age: int = field(default=0, init=False)
+    _driver: AppliedControl | None = field(default=None, init=False)
 
     def __post_init__(self) -> None:
         self.monitor = RiskMonitor(self.config.risk, self.motion, self.vehicle)
@@ -121,6 +129,7 @@ class ParallelAutonomy(CoPilot):
         self.decisions.clear()
         self.interventions.clear()
         self._frame, self._prev, self._plan, self._plan_age = None, None, None, 0
+        self._driver = None
 
     def observe(self, frame: SensorFrame) -> None:
         """This tick's sensor frame, for the predictor (call before ``correct``)."""
@@ -133,6 +142,7 @@ class ParallelAutonomy(CoPilot):
         except ValueError:  # non-finite sensor values the predictor refuses
             prediction = None
         self._frame = None
+        self._driver = control
         risk = self.monitor.assess(world, prediction, control)
         decision = self.gate.decide(risk)
         self.decisions.append(decision)
@@ -190,28 +200,78 @@ class ParallelAutonomy(CoPilot):
         return implied if implied is not None else hold
 
     def summary(self) -> dict[str, object]:
-        """Counts of the episode: interventions (onsets), intervention_s,
-        intervention_magnitude (integral of the magnitude over time), warnings (onsets),
-        mpc {solves, p50_ms, p99_ms, failures, fallbacks, soft}."""
+        """Deterministic counts of the episode (no wall-clock figures: see ``timing``).
+
+        interventions (onsets of INTERVENE), intervention_s, intervention_magnitude (the
+        integral of the per-tick magnitude over time), warnings (onsets of WARN), predictor
+        (``predictor_label``),
+        first_intervention_s, first_warning_s (tick times, None when none), and mpc
+        {solves, iterations, failures, fallbacks, shifted, soft}.
+        """
         actions = [d.action for d in self.decisions]
         onsets = {a: sum(1 for i, x in enumerate(actions)
                          if x is a and (i == 0 or actions[i - 1] is not a)) for a in GateAction}
-        solve_ms = np.array([iv.solve_s * 1e3 for iv in self.interventions
-                             if iv.solver_status != ""])
+        first = {a: next((d.time_s for d in self.decisions if d.action is a), None)
+                 for a in GateAction}
         by = {s: sum(1 for iv in self.interventions if iv.status is s) for s in MpcStatus}
         dt = self.config.tick_s
         return {
+            "predictor": self.predictor_label,
             "interventions": onsets[GateAction.INTERVENE],
             "intervention_s": round(len(self.interventions) * dt, 6),
-            "intervention_magnitude": float(sum(iv.magnitude for iv in self.interventions) * dt),
+            "intervention_magnitude": round(
+                float(sum(iv.magnitude for iv in self.interventions) * dt), 9),
             "warnings": onsets[GateAction.WARN],
-            "mpc": {"solves": len(self.interventions),
-                    "p50_ms": float(np.percentile(solve_ms, 50)) if len(solve_ms) else None,
-                    "p99_ms": float(np.percentile(solve_ms, 99)) if len(solve_ms) else None,
+            "first_intervention_s": first[GateAction.INTERVENE],
+            "first_warning_s": first[GateAction.WARN],
+            "mpc": {"solves": len(self.interventions),  # one solve per corrected tick
+                    "iterations": sum(iv.iterations for iv in self.interventions),
                     "failures": by[MpcStatus.SHIFTED] + by[MpcStatus.FALLBACK],
                     "fallbacks": by[MpcStatus.FALLBACK], "shifted": by[MpcStatus.SHIFTED],
                     "soft": by[MpcStatus.SOFT]},
         }
+
+    def timing(self) -> dict[str, object]:
+        """Wall-clock figures of the episode's MPC solves (differ run to run): solves,
+        p50_ms, p99_ms, max_ms, mean_ms (None without solves)."""
+        ms = np.array([iv.solve_s * 1e3 for iv in self.interventions])
+        if len(ms) == 0:
+            return {"mpc": {"solves": 0, "p50_ms": None, "p99_ms": None, "max_ms": None,
+                            "mean_ms": None}}
+        return {"mpc": {"solves": len(ms),
+                        "p50_ms": round(float(np.percentile(ms, 50)), 3),
+                        "p99_ms": round(float(np.percentile(ms, 99)), 3),
+                        "max_ms": round(float(ms.max()), 3),
+                        "mean_ms": round(float(ms.mean()), 3)}}
+
+    def log_records(self) -> list[tuple[str, dict[str, object]]]:
+        """This tick's log messages: the decision (every tick) and, when the co-pilot
+        corrected the driver, the intervention (driver vs applied control, magnitude).
+        No wall-clock values (the log is byte-identical for the same seed)."""
+        if not self.decisions:
+            return []
+        d = self.decisions[-1]
+        rec: dict[str, object] = {k: _json_number(v) for k, v in d.as_record().items()}
+        drv = self._driver
+        rec["inputs"] = {"driver_road_wheel_angle_rad": drv.road_wheel_angle_rad,
+                         "driver_accel_mps2": drv.accel_mps2} if drv is not None else None
+        out: list[tuple[str, dict[str, object]]] = [(TOPIC_DECISION, rec)]
+        if self.interventions and self.interventions[-1].time_s == d.time_s:
+            iv = self.interventions[-1]
+            out.append((TOPIC_INTERVENTION, {
+                "time_s": iv.time_s, "status": str(iv.status),
+                "driver": {"road_wheel_angle_rad": iv.driver.road_wheel_angle_rad,
+                           "accel_mps2": iv.driver.accel_mps2},
+                "applied": {"road_wheel_angle_rad": iv.command.road_wheel_angle_rad,
+                            "accel_mps2": iv.command.accel_mps2},
+                "magnitude": iv.magnitude, "solver_status": iv.solver_status,
+                "iterations": iv.iterations, "max_slack": _json_number(iv.max_slack)}))
+        return out
+
+
+def _json_number(v: object) -> object:
+    """inf/NaN as None (JSON and Foxglove refuse them)."""
+    return None if isinstance(v, float) and not math.isfinite(v) else v
 
 
 def inputs_from_path(prediction: Prediction, speed_mps: float, dt_s: float, steps: int,

@@ -32,7 +32,7 @@ class GateConfig:
         release_ticks: consecutive low-risk ticks before going back to PASS.
     """
 
-    p_on: float = 0.3
+    p_on: float = 0.9
     p_off: float = 0.1
     ttc_on_s: float = 1.0
     ttc_off_s: float = 2.0

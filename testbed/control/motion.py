@@ -36,7 +36,12 @@ def ctrv_xy(speed_mps: float, yaw_rate_radps: float, times_s: FloatArray) -> Flo
 @dataclass(frozen=True, slots=True)
 class OdometryPredictor:
     """A stand-in for the online predictor: the odometry (CTRV) expert alone, with an
-    estimated error that grows with the horizon (e0 + e1 t + e2 t^2 metres).
+    estimated error that grows with the horizon: e0 + e1 t + e2 t^2 min(1, v / v_ref)
+    metres. The quadratic term is what the driver's changes of speed and yaw rate add
+    over the horizon; it fades below ``error_speed_ref_mps`` because a car creeping in a
+    queue or standing at a stop line moves little within 3 s (without the fade, the
+    spread of a standing car reaches into the car queued ahead of it and the gate
+    intervenes for as long as the queue stands).
 
     Speed and yaw rate come from the IMU when its frame is valid, else from the CAN wheel
     speed (yaw rate 0), else from the world's ego state; each step down the chain
@@ -48,14 +53,18 @@ class OdometryPredictor:
         error_coeffs: (e0, e1, e2) of the error estimate.
         degraded_factor: error multiplier per missing sensor.
         uncertain_threshold_m: the arbiter's threshold for ``uncertain``.
+        error_speed_ref_mps: speed at and above which the quadratic term is full.
     """
 
     horizons_s: tuple[float, ...] = tuple(DEFAULT_HORIZONS_S.tolist())
     error_coeffs: tuple[float, float, float] = (0.05, 0.15, 0.12)
     degraded_factor: float = 2.0
     uncertain_threshold_m: float = UNCERTAIN_THRESHOLD_M
+    error_speed_ref_mps: float = 5.0
 
     def __post_init__(self) -> None:
+        if not self.error_speed_ref_mps > 0:
+            raise ValueError("OdometryPredictor.error_speed_ref_mps must be > 0")
         h = np.asarray(self.horizons_s)
         if h.ndim != 1 or len(h) == 0 or h[0] <= 0 or np.any(np.diff(h) <= 0):
             raise ValueError("OdometryPredictor.horizons_s must be > 0 and increasing")
@@ -75,7 +84,8 @@ class OdometryPredictor:
                 degraded = 2
         t = np.asarray(self.horizons_s)
         e0, e1, e2 = self.error_coeffs
-        err = (e0 + e1 * t + e2 * t * t) * self.degraded_factor ** degraded
+        fade = min(1.0, speed / self.error_speed_ref_mps) if math.isfinite(speed) else 1.0
+        err = (e0 + e1 * t + e2 * t * t * fade) * self.degraded_factor ** degraded
         return Prediction(
             time_s=world.time_s, horizons_s=t, experts=("odometry",),
             mean_xy=ctrv_xy(speed, yaw_rate, t)[None], samples_xy=np.zeros((0, len(t), 2)),

@@ -38,12 +38,18 @@ class RiskConfig:
         range_m: road users farther than this from the ego are ignored.
         margin_m: added to each footprint's length and width.
         ttc_horizon_s: horizon of the constant-velocity time-to-collision.
+        ignore_followers: leave out road users behind the ego going its way.
+        standstill_mps, standstill_accel_mps2: below this speed, with the driver's
+            acceleration at most this, the ego is standing and carries no risk of its own.
     """
 
     spread_samples: int = 64
     range_m: float = 80.0
     margin_m: float = 0.2
     ttc_horizon_s: float = 3.0
+    ignore_followers: bool = True
+    standstill_mps: float = 0.3
+    standstill_accel_mps2: float = 0.05
 
     def __post_init__(self) -> None:
         if self.spread_samples < 1 or self.range_m <= 0 or self.margin_m < 0:
@@ -100,8 +106,12 @@ class RiskMonitor:
         fc = self.motion.forecast(others, times_s)
         if len(fc) == 0:
             return fc
-        d = np.hypot(fc.xy_m[:, 0, 0] - world.ego.x_m, fc.xy_m[:, 0, 1] - world.ego.y_m)
-        near = np.nonzero(d <= self.config.range_m)[0]
+        e = world.ego
+        d = np.hypot(fc.xy_m[:, 0, 0] - e.x_m, fc.xy_m[:, 0, 1] - e.y_m)
+        keep = d <= self.config.range_m
+        if self.config.ignore_followers:
+            keep &= ~_followers(world, fc.xy_m[:, 0], fc.heading_rad[:, 0])
+        near = np.nonzero(keep)[0]
         return UserForecast(tuple(fc.ids[i] for i in near.tolist()), fc.xy_m[near],
                             fc.heading_rad[near], fc.length_m[near], fc.width_m[near])
 
@@ -126,6 +136,13 @@ class RiskMonitor:
             control: what the driver's current input applies.
         """
         valid = _finite_prediction(prediction)
+        e = world.ego
+        if (e.speed_mps < self.config.standstill_mps
+                and control.accel_mps2 <= self.config.standstill_accel_mps2):
+            # A standing car held by its driver: whatever runs into it is not the driver's
+            # doing, and no correction of the driver's input would avoid it.
+            conf = _confidence(prediction, 30) if valid else 0.0
+            return Risk(world.time_s, 0.0, 0.0, math.inf, math.inf, conf, "", 0, valid)
         horizons = (np.asarray(prediction.horizons_s) if prediction is not None
                     else np.round(np.arange(1, 31) * 0.1, 10))
         fc = self.forecast(world, horizons)
@@ -173,12 +190,29 @@ class RiskMonitor:
 
     def _cv_ttc(self, world: WorldState) -> float:
         _, xy, heading, speed, length, width = sanitise_users(world.others)
+        if self.config.ignore_followers and len(xy):
+            lead = ~_followers(world, xy, heading)
+            xy, heading, speed = xy[lead], heading[lead], speed[lead]
+            length, width = length[lead], width[lead]
         if len(xy) == 0:
             return math.inf
         e = world.ego
         return time_to_collision(e.x_m, e.y_m, e.heading_rad, e.speed_mps, e.length_m,
                                  e.width_m, xy, heading, speed, length, width,
                                  self.config.ttc_horizon_s)
+
+
+def _followers(world: WorldState, xy: FloatArray, heading: FloatArray) -> np.ndarray:
+    """[M] road users behind the ego's rear going its way (within 45 degrees).
+
+    Such a follower is the follower's to avoid: its constant-velocity forecast runs it
+    into a braking ego that it will not hit, and nothing the ego's driver can be
+    corrected into would help against it."""
+    e = world.ego
+    behind = ((xy[:, 0] - e.x_m) * math.cos(e.heading_rad)
+              + (xy[:, 1] - e.y_m) * math.sin(e.heading_rad)) < -0.5 * e.length_m
+    dh = np.angle(np.exp(1j * (heading - e.heading_rad)))
+    return np.asarray(behind & (np.abs(dh) < math.pi / 4))
 
 
 def _confidence(prediction: Prediction | None, n: int) -> float:

@@ -45,7 +45,34 @@ _TRACE_EVERY_S = 0.5
 
 
 class CoPilot(abc.ABC):
-    """Sensors, predictor, risk monitor, gate and MPC, behind one verb."""
+    """Predictor, risk monitor, gate and MPC, behind one verb (``correct``).
+
+    The loop calls, per episode, ``reset`` once, then per tick ``observe`` (the tick's
+    sensor frame) and ``correct``, and writes ``log_records`` into the log; at the end
+    ``summary`` goes into the episode summary (deterministic) and ``timing`` into
+    timing.json (wall clock). The defaults are those of a co-pilot that keeps no state,
+    reads no sensors and logs nothing (the pass-through).
+    """
+
+    def reset(self) -> None:
+        """A new episode starts (the default keeps nothing between episodes)."""
+        return None
+
+    def observe(self, frame: SensorFrame) -> None:
+        """This tick's sensor frame, before ``correct`` (the default reads none)."""
+        return None
+
+    def log_records(self) -> list[tuple[str, dict[str, object]]]:
+        """(topic, JSON object) messages of this tick, after ``correct`` (default none)."""
+        return []
+
+    def summary(self) -> dict[str, object]:
+        """Deterministic figures merged into the episode summary (default none)."""
+        return {}
+
+    def timing(self) -> dict[str, object]:
+        """Wall-clock figures for timing.json (default none)."""
+        return {}
 
     @abc.abstractmethod
     def correct(self, world: WorldState, driver: DriverInput, control: AppliedControl
@@ -75,6 +102,8 @@ class EpisodeResult:
     #: wall-clock seconds of each tick's stages, [ticks, 5]:
     #: driver, sensors, co-pilot, world, metrics (TICK_STAGES)
     tick_stage_s: list[tuple[float, ...]] = field(default_factory=list)
+    #: the co-pilot's wall-clock figures (MPC solve times), for timing.json only
+    copilot_timing: dict[str, object] = field(default_factory=dict)
 
 
 def _rngs(seed: int) -> tuple[np.random.Generator, np.random.Generator, np.random.Generator]:
@@ -101,7 +130,7 @@ def episode_meta(setup: EpisodeSetup) -> dict[str, object]:
                         "imu": dataclasses.asdict(sc.sensors.imu),
                         "gnss": dataclasses.asdict(sc.sensors.gnss),
                         "cameras": sc.sensors.cameras},
-            "versions": _versions()}
+            "versions": _versions(str(sc.backend))}
 
 
 def _ttc(world: WorldState) -> float:
@@ -126,8 +155,8 @@ def _collision(world: WorldState) -> str | None:
 
 
 def _log_tick(log: EpisodeLogWriter, state: WorldState, inp: DriverInput,
-              control: AppliedControl, frame: SensorFrame, eyes_on_road: bool, ttc: float
-              ) -> None:
+              control: AppliedControl, frame: SensorFrame, eyes_on_road: bool, ttc: float,
+              copilot_records: list[tuple[str, dict[str, object]]]) -> None:
     """Everything the car logs at one tick, stamped with the tick's time."""
     t = state.time_s
     log.write_ego(t, state.ego)
@@ -138,14 +167,21 @@ def _log_tick(log: EpisodeLogWriter, state: WorldState, inp: DriverInput,
     log.write_json(TOPIC_METRICS, t, {
         "time_s": t, "ttc_s": None if math.isinf(ttc) else ttc,
         "road_users": len(state.others), "eyes_on_road": eyes_on_road})
+    for topic, payload in copilot_records:
+        log.write_json(topic, t, payload)
 
 
-def _versions() -> dict[str, str]:
+#: The packages whose versions an episode's results depend on, per backend.
+_BACKEND_PACKAGES = {"sumo": ("eclipse-sumo", "libsumo", "sumolib"),
+                     "highway": ("highway-env", "gymnasium")}
+
+
+def _versions(backend: str) -> dict[str, str]:
     from importlib.metadata import version
 
     out = {"testbed": testbed.__version__, "python": platform.python_version(),
            "numpy": np.__version__}
-    for pkg in ("eclipse-sumo", "libsumo", "sumolib"):
+    for pkg in _BACKEND_PACKAGES[backend]:
         out[pkg] = version(pkg)
     return out
 
@@ -167,7 +203,9 @@ def run_episode(setup: EpisodeSetup, copilot: CoPilot | None = None,
 
     Args:
         setup: the validated episode.
-        copilot: the co-pilot stages (driver-only pass-through by default).
+        copilot: the co-pilot stages; by default the one of ``setup.mode``: the
+            pass-through in driver-only mode, ``testbed.loop.assist.make_copilot(setup)``
+            in assisted mode.
         log_path: write the episode's MCAP log here (crash-safe: it is a ``.partial``
             beside the path until the episode has finished).
     """
@@ -175,7 +213,11 @@ def run_episode(setup: EpisodeSetup, copilot: CoPilot | None = None,
         log = None
         if log_path is not None:
             log = stack.enter_context(EpisodeLogWriter(Path(log_path)))
-        result = _run(setup, copilot or PassThrough(), log)
+        if copilot is None:
+            from testbed.loop.assist import make_copilot
+
+            copilot = make_copilot(setup)
+        result = _run(setup, copilot, log)
         if log is not None:
             log.write_json(TOPIC_SUMMARY, result.ticks[-1].time_s if result.ticks else 0.0,
                            result.summary)
@@ -205,6 +247,7 @@ def _run(setup: EpisodeSetup, copilot: CoPilot, log: EpisodeLogWriter | None
                             "log"), 0.0)
     per_tick: list[tuple[float, ...]] = []
     clock = time.perf_counter
+    copilot.reset()
     with world:
         t0 = clock()
         state = world.reset()
@@ -218,12 +261,14 @@ def _run(setup: EpisodeSetup, copilot: CoPilot, log: EpisodeLogWriter | None
             ts = clock()
             frame = sensors.measure(state, inp)
             t1 = clock()
+            copilot.observe(frame)
             control = copilot.correct(state, inp, raw)
             t2 = clock()
             if log is not None:
                 if k == 0:
                     log.write_json(TOPIC_META, state.time_s, episode_meta(setup))
-                _log_tick(log, state, inp, control, frame, driver.eyes_on_road, ttc)
+                _log_tick(log, state, inp, control, frame, driver.eyes_on_road, ttc,
+                          copilot.log_records())
             tl = clock()
             prev = state.ego
             state = world.step(control)
@@ -285,6 +330,9 @@ def _run(setup: EpisodeSetup, copilot: CoPilot, log: EpisodeLogWriter | None
         "step_s": scenario.step_s,
         "warmup_s": round(float(warmup), 3),
         "eyes_off_road_s": round(eyes_off_ticks * scenario.step_s, 3),
-        "versions": _versions(),
+        **copilot.summary(),
+        "versions": _versions(str(scenario.backend)),
     }
-    return EpisodeResult(summary, ticks, others_trace, state, timing, per_tick)
+    result = EpisodeResult(summary, ticks, others_trace, state, timing, per_tick)
+    result.copilot_timing = copilot.timing()
+    return result

@@ -1,4 +1,8 @@
-"""Episode outputs: summary.json, trace.csv and trajectory.png, published atomically.
+"""Episode outputs: summary.json, timing.json, trace.csv and trajectory.png, published
+atomically.
+
+summary.json is deterministic (bit-identical for the same scenario and seed); every
+wall-clock figure (stage times, MPC solve times) goes to timing.json instead.
 
 Everything is written into a hidden staging folder beside ``--out`` and moved into place
 only when complete, so an interrupted run never leaves a half-written result that looks
@@ -116,13 +120,28 @@ def plot_trajectory(setup: EpisodeSetup, result: EpisodeResult, path: Path) -> N
     plt.close(fig)
 
 
+def timing_record(result: EpisodeResult) -> dict[str, object]:
+    """What timing.json holds: the wall-clock cost of the episode (differs run to run).
+
+    ``stage_ms``: mean milliseconds per tick of each stage; ``copilot``: the co-pilot's
+    own figures (``mpc``: solves, p50_ms, p99_ms, max_ms, mean_ms).
+    """
+    ticks = max(int(result.timing.get("ticks", 0.0)), 1)
+    stages = {k: round(1e3 * v / ticks, 4) for k, v in sorted(result.timing.items())
+              if k not in ("ticks", "reset")}
+    return {"ticks": int(result.timing.get("ticks", 0.0)),
+            "reset_s": round(result.timing.get("reset", 0.0), 4),
+            "stage_ms": stages, **result.copilot_timing}
+
+
 def write_outputs(setup: EpisodeSetup, result: EpisodeResult, out_dir: Path) -> None:
-    """Publish summary.json, trace.csv and trajectory.png into ``out_dir``."""
+    """Publish summary.json, timing.json, trace.csv and trajectory.png into ``out_dir``."""
     out_dir = out_dir.resolve()
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     stage = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.partial-", dir=out_dir.parent))
     try:
         (stage / "summary.json").write_text(json.dumps(result.summary, indent=2) + "\n")
+        (stage / "timing.json").write_text(json.dumps(timing_record(result), indent=2) + "\n")
         (stage / "trace.csv").write_text(trace_csv(result))
         plot_trajectory(setup, result, stage / "trajectory.png")
         out_dir.mkdir(exist_ok=True)

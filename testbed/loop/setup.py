@@ -46,6 +46,8 @@ class EpisodeSetup:
     net: sumolib.net.Net | None
     route: EgoRoute
     driver: DriverParams
+    #: predictor model file given on the command line (overrides assistance.model)
+    model: Path | None = None
 
     def make_world(self, rng: np.random.Generator) -> World:
         """The episode's world, not started yet (``reset()`` starts it)."""
@@ -91,16 +93,22 @@ def _ego_edges(scenario: Scenario, network: BuiltNetwork, net: sumolib.net.Net
 
 def prepare(scenario: Scenario | str | Path, *, seed: int | None = None,
             mode: Mode | None = None, backend: Backend | None = None,
-            cache_dir: Path | None = None) -> EpisodeSetup:
-    """Validate and build everything an episode needs. Raises InputError on bad input."""
+            cache_dir: Path | None = None, model: Path | None = None) -> EpisodeSetup:
+    """Validate and build everything an episode needs. Raises InputError on bad input.
+
+    ``model`` (assisted mode): the predictor's model file, instead of the scenario's
+    ``assistance.model``.
+    """
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
     if backend is not None:
         scenario = replace(scenario, backend=backend)
     src = scenario.source or "<scenario>"
     mode = mode or scenario.assistance.mode
-    if mode != Mode.DRIVER_ONLY:
-        raise InputError(src, "mode", f"mode '{mode}' is not available yet; use 'driver-only'")
+    if model is not None and mode is not Mode.ASSISTED:
+        raise InputError("--model", "", "a predictor model is used only with --mode assisted")
+    if mode is Mode.ASSISTED:
+        _check_assistance(scenario, model)
     if seed is not None and seed < 0:
         raise InputError("--seed", "", f"must be >= 0, got {seed}")
     try:
@@ -115,7 +123,7 @@ def prepare(scenario: Scenario | str | Path, *, seed: int | None = None,
         raise InputError(src, "driver.params", str(exc)) from None
     seed = scenario.seed if seed is None else seed
     if scenario.backend == Backend.HIGHWAY:
-        return _prepare_highway(scenario, seed, mode, params)
+        return _prepare_highway(scenario, seed, mode, params, model)
     if scenario.network.library is not None:
         if scenario.network.library not in library_names():
             raise InputError(src, "network.library",
@@ -139,11 +147,12 @@ def prepare(scenario: Scenario | str | Path, *, seed: int | None = None,
                          f"must be at least 5 m before the stop line at "
                          f"{route.crossings[0].s_stop:.1f} m")
     background_flows(scenario, network, net)  # every flow checked before anything runs
-    return EpisodeSetup(scenario, seed, mode, network, net, route, params)
+    return EpisodeSetup(scenario, seed, mode, network, net, route, params,
+                        None if model is None else Path(model).resolve())
 
 
-def _prepare_highway(scenario: Scenario, seed: int, mode: Mode, params: DriverParams
-                     ) -> EpisodeSetup:
+def _prepare_highway(scenario: Scenario, seed: int, mode: Mode, params: DriverParams,
+                     model: Path | None) -> EpisodeSetup:
     """highway-env's intersection: what it cannot express is refused (check_scenario)."""
     check_scenario(scenario)
     from testbed.sim.highway import load_road
@@ -152,4 +161,17 @@ def _prepare_highway(scenario: Scenario, seed: int, mode: Mode, params: DriverPa
     assert scenario.network.library is not None  # check_scenario refused user nets
     road = load_road(scenario.network.library)
     route = build_highway_route(road, scenario)
-    return EpisodeSetup(scenario, seed, mode, road, None, route, params)
+    return EpisodeSetup(scenario, seed, mode, road, None, route, params,
+                        None if model is None else Path(model).resolve())
+
+
+def _check_assistance(scenario: Scenario, model: Path | None) -> None:
+    """The assisted mode's settings: the predictor's model file exists."""
+    if model is not None:
+        if not Path(model).is_file():
+            raise InputError("--model", "", f"model file not found: {model}")
+    elif scenario.assistance.model is not None:
+        path = (scenario.base_dir / scenario.assistance.model).resolve()
+        if not path.is_file():
+            raise InputError(scenario.source or "<scenario>", "assistance.model",
+                             f"model file not found: {path}")

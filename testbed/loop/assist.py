@@ -1,0 +1,88 @@
+"""The co-pilot of an episode, built from its setup: which predictor, which settings.
+
+``assisted`` mode runs ``testbed.control.ParallelAutonomy`` with:
+- the predictor: the trained ``testbed.predict.model.TrajectoryModel`` when a model file
+  is given (``assistance.model`` in the scenario, or ``testbed run --model``), else the
+  odometry (CTRV) stand-in ``testbed.control.OdometryPredictor``; the summary's
+  ``predictor`` says which;
+- the MPC without a wall-clock deadline unless ``assistance.mpc_deadline_s`` sets one: a
+  deadline makes the outcome depend on the machine's load, and summaries and logs must be
+  identical for the same scenario and seed. Solve times go to timing.json instead.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+from pathlib import Path
+from typing import Any
+
+from testbed.datatypes import Prediction, SensorFrame, WorldState
+from testbed.loop.episode import CoPilot, PassThrough
+from testbed.loop.setup import EpisodeSetup
+from testbed.scenario import AssistanceConfig, Mode
+
+
+class ModelPredictor:
+    """The trained predictor behind the co-pilot's ``predict(world, frame)``.
+
+    Its samples come off the default torch generator (not seeded per episode: an
+    open point of ``TrajectoryModel.predict``).
+    """
+
+    def __init__(self, model: Any) -> None:
+        self.model = model
+
+    def predict(self, world: WorldState, frame: SensorFrame | None) -> Prediction:
+        if frame is None:
+            raise ValueError("the trained predictor needs the tick's sensor frame")
+        out: Prediction = self.model.predict(frame)
+        return out
+
+
+def model_path(setup: EpisodeSetup) -> Path | None:
+    """The predictor model file of the episode (resolved), or None for the stand-in."""
+    if setup.model is not None:
+        return setup.model
+    m = setup.scenario.assistance.model
+    return None if m is None else (setup.scenario.base_dir / m).resolve()
+
+
+def copilot_config(assistance: AssistanceConfig, tick_s: float) -> Any:
+    """The ``CoPilotConfig`` of the scenario's assistance settings."""
+    from testbed.control import DEFAULT_COPILOT
+
+    cfg = DEFAULT_COPILOT
+    gate = cfg.gate
+    # The release band follows an onset moved past it (release stays on the safe side).
+    if assistance.p_on is not None:
+        gate = dataclasses.replace(gate, p_on=assistance.p_on,
+                                   p_off=min(gate.p_off, assistance.p_on / 3.0))
+    if assistance.ttc_on_s is not None:
+        gate = dataclasses.replace(gate, ttc_on_s=assistance.ttc_on_s,
+                                   ttc_off_s=max(gate.ttc_off_s, assistance.ttc_on_s + 1.0))
+    if assistance.min_confidence is not None:
+        gate = dataclasses.replace(gate, min_confidence=assistance.min_confidence)
+    mpc = dataclasses.replace(cfg.mpc, deadline_s=assistance.mpc_deadline_s)
+    return dataclasses.replace(cfg, gate=gate, mpc=mpc, tick_s=tick_s)
+
+
+def make_copilot(setup: EpisodeSetup) -> CoPilot:
+    """The co-pilot of ``setup.mode``: pass-through (driver-only) or parallel autonomy."""
+    if setup.mode is Mode.DRIVER_ONLY:
+        return PassThrough()
+    from testbed.control import Corridor, OdometryPredictor, ParallelAutonomy
+
+    cfg = copilot_config(setup.scenario.assistance, setup.scenario.step_s)
+    path = model_path(setup)
+    if path is None:
+        return ParallelAutonomy(config=cfg, corridor=Corridor.from_route(setup.route),
+                                predictor=OdometryPredictor(), predictor_label="odometry-ctrv")
+    from testbed.predict.model import TrajectoryModel
+
+    model = TrajectoryModel.load(path)  # InputError naming the file when it is bad
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()[:12]
+    return ParallelAutonomy(config=cfg, corridor=Corridor.from_route(setup.route),
+                            predictor=ModelPredictor(model),
+                            predictor_label=f"model:{path.name}:{digest}")
+
