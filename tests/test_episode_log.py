@@ -64,8 +64,23 @@ def full_runs(tmp_path_factory: pytest.TempPathFactory, cache: Path) -> tuple[Pa
     return root / "a", root / "b"
 
 
-def test_counts_match_duration_times_rates(full_runs: tuple[Path, Path]) -> None:
-    out = full_runs[0]
+@pytest.fixture(scope="module")
+def highway_runs(tmp_path_factory: pytest.TempPathFactory, cache: Path) -> tuple[Path, Path]:
+    root = tmp_path_factory.mktemp("highway")
+    _run_cli(UNSIGNALISED, root / "a", cache, "--backend", "highway")
+    _run_cli(UNSIGNALISED, root / "b", cache, "--backend", "highway")
+    return root / "a", root / "b"
+
+
+@pytest.fixture(params=["sumo", "highway"])
+def backend_runs(request: pytest.FixtureRequest) -> tuple[Path, Path]:
+    name = "full_runs" if request.param == "sumo" else "highway_runs"
+    runs: tuple[Path, Path] = request.getfixturevalue(name)
+    return runs
+
+
+def test_counts_match_duration_times_rates(backend_runs: tuple[Path, Path]) -> None:
+    out = backend_runs[0]
     summary = read_log(out / "episode.mcap").summary
     assert summary is not None
     step, duration = summary["step_s"], summary["duration_s"]
@@ -77,11 +92,12 @@ def test_counts_match_duration_times_rates(full_runs: tuple[Path, Path]) -> None
     assert counts[TOPIC_META] == 1
     assert counts[TOPIC_SUMMARY] == 1
     meta = read_log(out / "episode.mcap").meta
+    assert meta["backend"] == summary["backend"]
+    assert meta["sensors"]["cameras"]
     camera_topics = {t for t in counts if t.startswith("/camera/")}
-    if meta["sensors"]["cameras"] and camera_topics:
-        assert camera_topics == {f"/camera/{c}/compressed" for c in ("front", "left", "right")}
-        for t in camera_topics:
-            assert counts[t] == ticks, t
+    assert camera_topics == {f"/camera/{c}/compressed" for c in ("front", "left", "right")}
+    for t in camera_topics:  # the cameras run at the tick rate by default
+        assert counts[t] == ticks, t
 
 
 def test_reader_gives_value_types_back(full_runs: tuple[Path, Path]) -> None:
@@ -100,8 +116,8 @@ def test_reader_gives_value_types_back(full_runs: tuple[Path, Path]) -> None:
     assert log.summary == json.loads((full_runs[0] / "summary.json").read_text())
 
 
-def test_same_seed_gives_identical_log(full_runs: tuple[Path, Path]) -> None:
-    a, b = (p / "episode.mcap" for p in full_runs)
+def test_same_seed_gives_identical_log(backend_runs: tuple[Path, Path]) -> None:
+    a, b = (p / "episode.mcap" for p in backend_runs)
     assert a.read_bytes() == b.read_bytes()
 
 
