@@ -84,6 +84,26 @@ def test_near_plane_clipping_keeps_only_the_front_part() -> None:
     assert np.all(out[:, 2] >= 0.5 - 1e-12)
 
 
+def test_single_face_clipping_matches_the_batched_clipping() -> None:
+    # The painter clips the few box faces that cross the near plane one at a time; the
+    # images stay those of the batched clipping only if the arithmetic is the same.
+    from testbed.sensors.painter import _clipped_ring
+    from testbed.sensors.projection import split_rings, to_pixels
+
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        quad = rng.normal(0.0, 3.0, (4, 3))
+        quad[:, 2] += 1.0
+        pts, pid = clip_polygons(quad, np.zeros(4, np.int64), ring_successors(np.array([4])),
+                                 0.3)
+        rings, _ = split_rings(to_pixels(pts, 58.6, 63.5, 47.5), pid)
+        one = _clipped_ring(quad.tolist(), 0.3, 58.6, 63.5, 47.5)
+        if rings:
+            np.testing.assert_array_equal(one, rings[0])
+        else:
+            assert len(one) < 3
+
+
 def test_ground_crossing_behind_the_camera_draws_nothing_above_the_horizon() -> None:
     # The road polygon surrounds the camera (its vertices are behind it): unclipped it
     # would smear over the sky.

@@ -34,7 +34,15 @@ _GLASS = np.array([34.0, 44.0, 56.0])
 _TRUCK = np.array([(200, 200, 196), (180, 40, 30), (40, 80, 150), (230, 180, 40)], float)
 LAMP_COLOURS = {"r": (255, 40, 28), "y": (255, 168, 0), "g": (60, 255, 130)}
 _HEAD_DARK = (38, 36, 34)
+_BRAKE = int(VehicleSignal.BRAKE_LIGHT)
+#: head and tail lamps of a road user, in drawing order: front left, front right, rear
+#: left, rear right (sign: towards the front; side: towards the left; height; colour)
+_LAMP_SIGN = np.array([1.0, 1.0, -1.0, -1.0])[:, None]
+_LAMP_SIDE = np.array([1.0, -1.0, 1.0, -1.0])[:, None]
+_LAMP_Z = np.array([0.65, 0.65, 0.8, 0.8])
+_LAMP_RGB = np.array([(255.0, 246, 214)] * 2 + [(255.0, 30, 20)] * 2)
 _LAMP_OFF = (55, 52, 48)
+_LAMP_FACE = np.array([FRONT, FRONT, REAR, REAR])
 
 
 @dataclass(frozen=True, slots=True)
@@ -62,21 +70,21 @@ class Boxes:
         c, s = np.cos(self.heading_rad)[:, None], np.sin(self.heading_rad)[:, None]
         sx = np.array([1.0, 1.0, -1.0, -1.0]) * 0.5 * self.length_m[:, None]
         sy = np.array([1.0, -1.0, -1.0, 1.0]) * 0.5 * self.width_m[:, None]
-        x = self.xy_m[:, :1] + c * sx - s * sy
-        y = self.xy_m[:, 1:] + s * sx + c * sy
-        xy = np.concatenate([np.stack([x, y], -1)] * 2, axis=1)  # [B, 8, 2]
-        z = np.concatenate([np.repeat(self.z0_m[:, None], 4, 1),
-                            np.repeat(self.z1_m[:, None], 4, 1)], axis=1)
-        out: FloatArray = np.concatenate([xy, z[..., None]], axis=2)
-        return out
+        out = np.empty((len(c), 2, 4, 3))  # bottom ring, top ring
+        out[..., 0] = (self.xy_m[:, :1] + c * sx - s * sy)[:, None]
+        out[..., 1] = (self.xy_m[:, 1:] + s * sx + c * sy)[:, None]
+        out[:, 0, :, 2] = self.z0_m[:, None]
+        out[:, 1, :, 2] = self.z1_m[:, None]
+        return out.reshape(-1, 8, 3)
 
     def normals(self) -> FloatArray:
         """[B, 5, 3] outward face normals."""
         c, s = np.cos(self.heading_rad), np.sin(self.heading_rad)
-        z, o = np.zeros_like(c), np.ones_like(c)
-        out: FloatArray = np.stack([np.stack([c, s, z], -1), np.stack([s, -c, z], -1),
-                                    np.stack([-c, -s, z], -1), np.stack([-s, c, z], -1),
-                                    np.stack([z, z, o], -1)], axis=1)
+        cs = np.stack([c, s, -c, -s], 1)  # x of the front, right, rear, left normals
+        out = np.zeros((len(c), 5, 3))
+        out[:, :4, 0] = cs
+        out[:, :4, 1] = cs[:, [1, 2, 3, 0]]
+        out[:, TOP, 2] = 1.0
         return out
 
 
@@ -116,6 +124,9 @@ class Scenery:
         self.light = light
         self.heads = heads
         self._colours: dict[str, FloatArray] = {}
+        self._looks_key: tuple[tuple[str, ...], tuple[str, ...]] | None = None
+        self._looks: tuple[FloatArray, npt.NDArray[np.bool_], FloatArray] = (
+            np.zeros(0), np.zeros(0, bool), np.zeros((0, 3)))
         n = len(heads)
         xy = np.array([h.xy_m for h in heads], float).reshape(n, 2)
         face = np.array([h.facing_rad for h in heads], float)
@@ -138,6 +149,27 @@ class Scenery:
         self.head_lamp_xyz = np.stack([  # [n, 3 lamps (r, y, g), 3]
             np.concatenate([xy + 0.16 * f, (hz + dz)[:, None]], 1) for dz in (0.33, 0.0, -0.33)],
             axis=1)
+        # the signal lamps' parts of Lamps that do not change (box: after the users')
+        self._head_lamp_xyz = self.head_lamp_xyz.reshape(-1, 3)
+        self._head_lamp_box = np.repeat(np.arange(n), 3)
+        self._head_lamp_face = np.full(3 * n, FRONT)
+        self._head_lamp_radius = np.full(3 * n, 0.13)
+        self._head_on_rgb = np.tile(self._lamp_rgb, (n, 1))  # [n * 3, 3]
+        self._head_off_rgb = np.array(_LAMP_OFF, float)
+
+    def _user_looks(self, ids: tuple[str, ...], kinds: tuple[str, ...]
+                    ) -> tuple[FloatArray, npt.NDArray[np.bool_], FloatArray]:
+        """Body height [N], whether a cabin sits on top [N] and colour [N, 3] of every road
+        user; the road users change seldom from tick to tick, so the last answer is kept."""
+        if self._looks_key != (ids, kinds):
+            shapes = [_SHAPES.get(k, _SHAPES["passenger"]) for k in kinds]
+            self._looks = (np.array([s[0] for s in shapes], float),
+                           np.array([s[1] for s in shapes], dtype=bool),
+                           np.array([self.user_colour(i, k) for i, k in zip(ids, kinds,
+                                                                            strict=True)],
+                                    float).reshape(-1, 3))
+            self._looks_key = (ids, kinds)
+        return self._looks
 
     def user_colour(self, uid: str, kind: str) -> FloatArray:
         col = self._colours.get(uid)
@@ -148,29 +180,26 @@ class Scenery:
         return col
 
     def user_boxes(self, world: WorldState, keep: npt.NDArray[np.int64],
-                   detail: npt.NDArray[np.bool_]) -> Boxes:
-        """Boxes of the road users ``keep`` (indices into ``world.others``): first one body
-        per user (box i is user keep[i]'s), then the cabins of those with ``detail``."""
+                   detail: npt.NDArray[np.bool_]) -> tuple[Boxes, Boxes]:
+        """Boxes of the road users ``keep`` (indices into ``world.others``): (one body per
+        user, box i being user keep[i]'s; the cabins of those with ``detail``)."""
         o = world.others
-        kinds = [o.kinds[i] for i in keep.tolist()]
-        shapes = [_SHAPES.get(k, _SHAPES["passenger"]) for k in kinds]
-        body_h = np.array([s[0] for s in shapes])
-        cabin = np.array([s[1] for s in shapes], dtype=bool)
-        base = np.array([self.user_colour(o.ids[i], k) for i, k in zip(keep.tolist(), kinds,
-                                                                          strict=True)])
-        base = base.reshape(-1, 3)
+        body_h, cabin, base = self._user_looks(o.ids, o.kinds)
+        body_h, cabin, base = body_h[keep], cabin[keep], base[keep]
         xy, hd = o.xy_m[keep], o.heading_rad[keep]
         ln, wd = o.length_m[keep], o.width_m[keep]
         n = len(keep)
         body = Boxes(xy, hd, ln, wd, np.full(n, 0.12), body_h,
                      np.repeat(base[:, None], 5, 1), np.arange(n))
         c = np.flatnonzero(cabin & detail)
-        back = np.stack([np.cos(hd[c]), np.sin(hd[c])], 1) * (0.1 * ln[c])[:, None]
-        glass = np.repeat(np.repeat(_GLASS[None], 5, 0)[None], len(c), 0)
+        hc, lc = hd[c], ln[c]
+        back = np.stack([np.cos(hc), np.sin(hc)], 1) * (0.1 * lc)[:, None]
+        glass = np.empty((len(c), 5, 3))
+        glass[:] = _GLASS
         glass[:, TOP] = 0.8 * base[c]
-        cab = Boxes(xy[c] - back, hd[c], 0.52 * ln[c], 0.9 * wd[c], body_h[c],
-                    body_h[c] + 0.55, glass, c)
-        return concat([body, cab])
+        hb = body_h[c]
+        cab = Boxes(xy[c] - back, hc, 0.52 * lc, 0.9 * wd[c], hb, hb + 0.55, glass, c)
+        return body, cab
 
     def frame(self, world: WorldState, reach_m: float, detail_m: float = 40.0
               ) -> tuple[Boxes, Lamps, int]:
@@ -182,27 +211,30 @@ class Scenery:
         o = world.others
         dist = np.hypot(*(o.xy_m - ego_xy).T) if len(o) else np.zeros(0)
         keep = np.flatnonzero(dist < reach_m)
-        users = self.user_boxes(world, keep, dist[keep] < detail_m)
-        nu = len(users.owner)
+        body, cab = self.user_boxes(world, keep, dist[keep] < detail_m)
+        nu = len(body.owner) + len(cab.owner)
         hb = self.head_boxes
-        boxes = concat([users, Boxes(hb.xy_m, hb.heading_rad, hb.length_m, hb.width_m,
-                                     hb.z0_m, hb.z1_m, hb.colour, hb.owner + len(keep))])
+        boxes = concat([body, cab, Boxes(hb.xy_m, hb.heading_rad, hb.length_m, hb.width_m,
+                                         hb.z0_m, hb.z1_m, hb.colour, hb.owner + len(keep))])
         p, c, b, f = self._user_lamps(world, keep)
         states = {s.id: s.state for s in world.signals}
         lit = np.array(["rygo".find(lamp_state(st[h.link_index]) or "o")
                         if h.link_index < len(st := states.get(h.tls_id, "")) else 3
                         for h in self.heads], dtype=np.int64).reshape(-1, 1)
-        on = lit == np.arange(3)[None]  # [n, 3]
-        nh = len(self.heads)
-        head_col = np.where(on[..., None], self._lamp_rgb[None], np.array(_LAMP_OFF, float))
-        lamps = Lamps(
-            np.concatenate([p, self.head_lamp_xyz.reshape(-1, 3)]),
-            np.concatenate([c, head_col.reshape(-1, 3)]),
-            np.concatenate([b, np.repeat(nu + np.arange(nh), 3)]).astype(np.int64),
-            np.concatenate([f, np.full(3 * nh, FRONT)]).astype(np.int64),
-            np.concatenate([np.full(len(b), 0.1), np.full(3 * nh, 0.13)]),
-            np.concatenate([np.full(len(b), 0.5 if self.light.night else 0.35),
-                            np.where(on.ravel(), 0.8, 0.0)]))
+        on = (lit == np.arange(3)[None]).ravel()  # [n * 3]
+        head_col = np.where(on[:, None], self._head_on_rgb, self._head_off_rgb)
+        head_min_px = np.where(on, 0.8, 0.0)
+        head_box = self._head_lamp_box + nu
+        if len(b) == 0:
+            lamps = Lamps(self._head_lamp_xyz, head_col, head_box, self._head_lamp_face,
+                          self._head_lamp_radius, head_min_px)
+        else:
+            lamps = Lamps(
+                np.concatenate([p, self._head_lamp_xyz]), np.concatenate([c, head_col]),
+                np.concatenate([b, head_box]), np.concatenate([f, self._head_lamp_face]),
+                np.concatenate([np.full(len(b), 0.1), self._head_lamp_radius]),
+                np.concatenate([np.full(len(b), 0.5 if self.light.night else 0.35),
+                                head_min_px]))
         return boxes, lamps, nu
 
     def _user_lamps(self, world: WorldState, keep: npt.NDArray[np.int64]
@@ -211,7 +243,7 @@ class Scenery:
         """Head and tail lamps: ([L, 3] positions, [L, 3] colours, [L] box, [L] face)."""
         o = world.others
         n = len(keep)
-        braking = (o.signals[keep] & VehicleSignal.BRAKE_LIGHT) != 0
+        braking = (o.signals[keep] & _BRAKE) != 0
         night = self.light.night
         if not night and not braking.any():
             z3 = np.zeros((0, 3))
@@ -220,28 +252,27 @@ class Scenery:
         xy, hd = o.xy_m[keep], o.heading_rad[keep]
         c, s = np.cos(hd), np.sin(hd)
         ln, wd = o.length_m[keep], o.width_m[keep]
-        out_p, out_c, out_o, out_f = [], [], [], []
-        for sign, face, z, sel, col in (
-                (1.0, FRONT, 0.65, np.full(n, night), (255.0, 246, 214)),
-                (-1.0, REAR, 0.8, braking | night, (255.0, 30, 20))):
-            idx = np.flatnonzero(sel)
-            for side in (1.0, -1.0):
-                lat = side * np.maximum(0.5 * wd[idx] - 0.25, 0.0)
-                fx = sign * (0.5 * ln[idx] + 0.02)
-                px = xy[idx, 0] + c[idx] * fx - s[idx] * lat
-                py = xy[idx, 1] + s[idx] * fx + c[idx] * lat
-                out_p.append(np.stack([px, py, np.full(len(idx), z)], 1))
-                dim = np.where(braking[idx] | (face == FRONT), 1.0, 0.55)[:, None]
-                out_c.append(dim * np.array(col)[None])
-                out_o.append(idx)
-                out_f.append(np.full(len(idx), face))
-        return (np.concatenate(out_p), np.concatenate(out_c), np.concatenate(out_o),
-                np.concatenate(out_f))
+        # four groups, in drawing order: front left, front right, rear left, rear right
+        lat = _LAMP_SIDE * np.maximum(0.5 * wd - 0.25, 0.0)
+        fx = _LAMP_SIGN * (0.5 * ln + 0.02)
+        sel = np.empty((4, n), bool)
+        sel[:2] = night
+        sel[2:] = braking | night
+        g, i = np.nonzero(sel)
+        fx, lat, c, s = fx[g, i], lat[g, i], c[i], s[i]
+        pts = np.empty((len(i), 3))
+        pts[:, 0] = xy[i, 0] + c * fx - s * lat
+        pts[:, 1] = xy[i, 1] + s * fx + c * lat
+        pts[:, 2] = _LAMP_Z[g]
+        dim = np.where(braking[i] | (g < 2), 1.0, 0.55)[:, None]
+        col = dim * _LAMP_RGB[g]
+        return pts, col, i, _LAMP_FACE[g]
 
-    def shade(self, boxes: Boxes, ego_xy: FloatArray, ego_heading: float) -> FloatArray:
-        """[B, 5, 3] lit face colours."""
+    def shade(self, boxes: Boxes, ego_xy: FloatArray, ego_heading: float,
+              normals: FloatArray | None = None) -> FloatArray:
+        """[B, 5, 3] lit face colours (``normals``: ``boxes.normals()`` if known)."""
         lt = self.light
-        n = boxes.normals()  # [B, 5, 3]
+        n = boxes.normals() if normals is None else normals  # [B, 5, 3]
         lam = np.maximum(n @ lt.sun_dir, 0.0)[..., None]  # [B, 5, 1]
         k = lt.ambient + lt.sun * lam * np.array(lt.sun_tint)
         k = k + 0.08 * (n[..., 2:3] > 0.5)  # sky light on roofs

@@ -51,15 +51,17 @@ def clip_polygons(pts: FloatArray, ids: IntArray, nxt: IntArray, near: float
     """
     z = pts[:, 2]
     inside = z >= near
-    z2 = z[nxt]
     cross = inside != inside[nxt]
-    denom = np.where(cross, z2 - z, 1.0)
-    t = np.where(cross, (near - z) / denom, 0.0)
-    hit = pts + t[:, None] * (pts[nxt] - pts)
-    hit[:, 2] = np.where(cross, near, hit[:, 2])
-    cand = np.stack([pts, hit], axis=1)  # [N, 2, 3]: the vertex, then the crossing
-    keep = np.stack([inside, cross], axis=1)  # [N, 2]
-    return cand[keep], np.repeat(ids, 2)[keep.ravel()]
+    ce = np.flatnonzero(cross)
+    p, q = pts[ce], pts[nxt[ce]]
+    t = (near - p[:, 2]) / (q[:, 2] - p[:, 2])
+    hit = p + t[:, None] * (q - p)
+    hit[:, 2] = near
+    cand = np.empty((len(pts), 2, 3))  # [N, 2, 3]: the vertex, then the crossing
+    cand[:, 0] = pts
+    cand[ce, 1] = hit
+    keep = np.stack([inside, cross], axis=1).ravel()  # [N * 2]
+    return cand.reshape(-1, 3)[keep], np.repeat(ids, 2)[keep]
 
 
 def clip_segments(a: FloatArray, b: FloatArray, near: float
@@ -79,22 +81,26 @@ def clip_segments(a: FloatArray, b: FloatArray, near: float
     return a2, b2, keep
 
 
-def to_pixels(pts_cam: FloatArray, f_px: float, cx_px: float, cy_px: float
+def to_pixels(pts_cam: FloatArray, f_px: float | FloatArray, cx_px: float, cy_px: float
               ) -> npt.NDArray[np.int32]:
     """Fixed-point pixel coordinates (``SHIFT`` fraction bits) of points with z > 0.
 
     Args:
         pts_cam: [..., 3] camera-frame points.
+        f_px: focal length, a number or one per point ([...]).
 
     Returns:
         [..., 2] int32, for OpenCV calls made with ``shift=SHIFT``.
     """
-    inv = 1.0 / pts_cam[..., 2]
-    uv = np.stack([pts_cam[..., 0] * inv * f_px + cx_px, pts_cam[..., 1] * inv * f_px + cy_px],
-                  axis=-1)
+    inv = 1.0 / pts_cam[..., 2:3]
+    uv = pts_cam[..., :2] * inv
+    uv *= np.asarray(f_px)[..., None] if np.ndim(f_px) else f_px
+    uv += (cx_px, cy_px)
     # OpenCV's fixed-point maths overflows far out; a clipped polygon only needs to reach
     # well past the image border.
-    return np.rint(np.clip(uv, -2e5, 2e5) * _SCALE).astype(np.int32)
+    np.clip(uv, -2e5, 2e5, out=uv)
+    uv *= _SCALE
+    return np.rint(uv, out=uv).astype(np.int32)
 
 
 def split_rings(uv: npt.NDArray[np.int32], ids: IntArray, min_len: int = 3
@@ -106,8 +112,11 @@ def split_rings(uv: npt.NDArray[np.int32], ids: IntArray, min_len: int = 3
     """
     if len(ids) == 0:
         return [], np.zeros(0, np.int64)
-    starts = np.flatnonzero(np.concatenate([[True], ids[1:] != ids[:-1]]))
-    lengths = np.diff(np.append(starts, len(ids)))
-    good = np.flatnonzero(lengths >= min_len)
-    rings = [uv[starts[i]:starts[i] + lengths[i]] for i in good.tolist()]
+    change = np.empty(len(ids), bool)
+    change[0] = True
+    np.not_equal(ids[1:], ids[:-1], out=change[1:])
+    starts = np.flatnonzero(change)
+    ends = np.append(starts[1:], len(ids))
+    good = ends - starts >= min_len
+    rings = [uv[a:b] for a, b in zip(starts[good].tolist(), ends[good].tolist(), strict=True)]
     return rings, ids[starts[good]]

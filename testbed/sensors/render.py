@@ -110,6 +110,12 @@ class _MapBatch:
         self.n_segs = len(segs)
         z = np.zeros((self.n_segs, 2, 1))
         self.seg = np.concatenate([segs, z], 2)  # [S, 2, 3]
+        # [K * (layers + 1)]: where each camera's layers start among the ids of all
+        # cameras' polygons (segments)
+        self.poly_queries = np.concatenate([k * self.n_polys + self.poly_layer_start
+                                            for k in range(n_cams)])
+        self.line_queries = np.concatenate([k * self.n_segs + self.line_layer_start
+                                            for k in range(n_cams)])
 
 
 def _pairs(xy: FloatArray) -> list[FloatArray]:
@@ -137,6 +143,7 @@ class Renderer:
         self.light = light
         self.cams = tuple(Pinhole(m, config.width_px, config.height_px) for m in config.mounts)
         self._map = _MapBatch(geometry, len(self.cams))
+        self._f = np.array([c.f_px for c in self.cams])
         self._scenery = Scenery(geometry.signal_heads, light)
         self._bg = [background(c, light) for c in self.cams]
         self._gain = [headlight_gain(c, light) for c in self.cams] if light.night else []
@@ -149,7 +156,7 @@ class Renderer:
         self._poly_colours = (lt.sidewalk, lt.asphalt, lt.paint)
         self._line_colours = (lt.paint, lt.yellow, lt.curb)
         drops = np.random.default_rng(7)  # lens drops: the same spots every frame
-        self._drops: list[npt.NDArray[np.bool_]] = []
+        self._drops: list[U8Image] = []  # 255 on the drops
         if light.rain:
             for c in self.cams:
                 m = np.zeros((c.height_px, c.width_px), np.uint8)
@@ -157,7 +164,7 @@ class Renderer:
                     u, v = drops.uniform(0, c.width_px), drops.uniform(0, c.height_px)
                     r = drops.uniform(0.01, 0.025) * c.width_px
                     cv2.circle(m, (int(u), int(v)), max(1, int(r)), 255, -1)
-                self._drops.append(m.astype(bool))
+                self._drops.append(m)
 
     def render(self, world: WorldState, rng: np.random.Generator | None = None
                ) -> dict[str, U8Image]:
@@ -169,87 +176,80 @@ class Renderer:
         """
         e = world.ego
         poses = [c.pose(e.x_m, e.y_m, e.heading_rad) for c in self.cams]
+        rot = np.stack([p[0] for p in poses])  # [K, 3, 3] world to camera
+        centre = np.stack([p[1] for p in poses])  # [K, 3]
         imgs = [bg.copy() for bg in self._bg]
-        self._draw_map(imgs, poses)
+        self._draw_map(imgs, rot, centre)
         if self.light.night:
             for img, gain in zip(imgs, self._gain, strict=True):
                 cv2.multiply(img, gain, dst=img, scale=1.0 / 128.0)
-        self._draw_objects(imgs, poses, world)
+        self._draw_objects(imgs, rot, centre, world)
         for k, img in enumerate(imgs):
             if self.light.rain:
                 self._rain(img, k, rng)
             if self._glare is not None:
-                self._add_glare(img, self.cams[k], poses[k][0])
+                self._add_glare(img, self.cams[k], rot[k])
         return {c.mount.name: img for c, img in zip(self.cams, imgs, strict=True)}
 
     # -- map -----------------------------------------------------------------------
-    def _draw_map(self, imgs: list[U8Image], poses: list[tuple[FloatArray, FloatArray]]
-                  ) -> None:
+    def _draw_map(self, imgs: list[U8Image], rot: FloatArray, centre: FloatArray) -> None:
         mb = self._map
-        rot = np.stack([p[0] for p in poses])  # [K, 3, 3]
-        centre = np.stack([p[1] for p in poses])  # [K, 3]
-        f = np.array([c.f_px for c in self.cams])
+        f = self._f
         cx, cy = self.cams[0].cx_px, self.cams[0].cy_px
-        k_cams = len(self.cams)
+        rot_t = rot.transpose(0, 2, 1)
         if mb.n_polys:
-            cam = ((mb.poly_pts[None] - centre[:, None]) @ rot.transpose(0, 2, 1)).reshape(-1, 3)
+            cam = ((mb.poly_pts[None] - centre[:, None]) @ rot_t).reshape(-1, 3)
             pts, ids = clip_polygons(cam, mb.poly_ids, mb.poly_nxt, NEAR_M)
-            fk = f[ids // mb.n_polys]
-            uv = _pixels(pts, fk, cx, cy)
-            rings, rid = split_rings(uv, ids)
-            for k in range(k_cams):
-                bounds = np.searchsorted(rid, k * mb.n_polys + mb.poly_layer_start)
-                for layer in range(len(_POLY_LAYERS)):
-                    a, b = bounds[layer], bounds[layer + 1]
+            rings, rid = split_rings(_pixels(pts, f[ids // mb.n_polys], cx, cy), ids)
+            bounds = np.searchsorted(rid, mb.poly_queries).reshape(len(imgs), -1).tolist()
+            for img, bd in zip(imgs, bounds, strict=True):
+                for layer, colour in enumerate(self._poly_colours):
+                    a, b = bd[layer], bd[layer + 1]
                     if b > a:
-                        cv2.fillPoly(imgs[k], rings[a:b], self._poly_colours[layer], self._aa,
-                                     SHIFT)
+                        cv2.fillPoly(img, rings[a:b], colour, self._aa, SHIFT)
         if mb.n_segs:
-            seg = (mb.seg.reshape(1, -1, 3) - centre[:, None]) @ rot.transpose(0, 2, 1)
-            seg = seg.reshape(k_cams, mb.n_segs, 2, 3)
-            a3, b3 = seg[:, :, 0].reshape(-1, 3), seg[:, :, 1].reshape(-1, 3)
-            a3, b3, keep = clip_segments(a3, b3, NEAR_M)
+            seg = ((mb.seg.reshape(1, -1, 3) - centre[:, None]) @ rot_t).reshape(-1, 2, 3)
+            a3, b3, keep = clip_segments(seg[:, 0], seg[:, 1], NEAR_M)
             keep &= np.minimum(a3[:, 2], b3[:, 2]) < self.config.draw_distance_m
             sid = np.flatnonzero(keep)
-            fk = f[sid // mb.n_segs]
-            uv = np.stack([_pixels(a3[sid], fk, cx, cy), _pixels(b3[sid], fk, cx, cy)], 1)
-            for k in range(k_cams):
-                bounds = np.searchsorted(sid, k * mb.n_segs + mb.line_layer_start)
-                for layer in range(len(_LINE_LAYERS)):
-                    a, b = bounds[layer], bounds[layer + 1]
+            ab = np.stack([a3[sid], b3[sid]], 1).reshape(-1, 3)
+            uv = _pixels(ab, np.repeat(f[sid // mb.n_segs], 2), cx, cy).reshape(-1, 2, 2)
+            lines = list(uv)
+            bounds = np.searchsorted(sid, mb.line_queries).reshape(len(imgs), -1).tolist()
+            for img, bd in zip(imgs, bounds, strict=True):
+                for layer, colour in enumerate(self._line_colours):
+                    a, b = bd[layer], bd[layer + 1]
                     if b > a:
                         width = self._curb_px if layer == 2 else self._line_px
-                        cv2.polylines(imgs[k], list(uv[a:b]), False,
-                                      self._line_colours[layer], width, self._aa, SHIFT)
+                        cv2.polylines(img, lines[a:b], False, colour, width, self._aa, SHIFT)
 
     # -- boxes ---------------------------------------------------------------------
-    def _draw_objects(self, imgs: list[U8Image], poses: list[tuple[FloatArray, FloatArray]],
+    def _draw_objects(self, imgs: list[U8Image], rot: FloatArray, centre: FloatArray,
                       world: WorldState) -> None:
         e = world.ego
         reach = min(self.config.draw_distance_m, OBJECT_DISTANCE_M)
         boxes, lamps, n_users = self._scenery.frame(world, reach)
         if len(boxes.owner) == 0:
             return
-        colours = self._scenery.shade(boxes, np.array([e.x_m, e.y_m]), e.heading_rad)
         corners = boxes.corners()  # [B, 8, 3]
         normals = boxes.normals()  # [B, 5, 3]
-        for img, cam, (rot, centre) in zip(imgs, self.cams, poses, strict=True):
-            if self.light.shadows and n_users:
-                paint_shadows(img, cam, rot, centre, corners[:n_users], boxes.z1_m[:n_users],
-                              self.light.sun_dir, NEAR_M)
-            paint_boxes(img, cam, rot, centre, boxes, corners, normals, colours, lamps,
-                        NEAR_M, reach, self._aa)
+        colours = self._scenery.shade(boxes, np.array([e.x_m, e.y_m]), e.heading_rad, normals)
+        if self.light.shadows and n_users:
+            paint_shadows(imgs, self.cams, rot, centre, corners[:n_users],
+                          boxes.z1_m[:n_users], self.light.sun_dir, NEAR_M)
+        paint_boxes(imgs, self.cams, rot, centre, boxes, corners, normals, colours, lamps,
+                    NEAR_M, reach, self._aa)
 
     # -- weather -------------------------------------------------------------------
     def _rain(self, img: U8Image, k: int, rng: np.random.Generator | None) -> None:
         h, w = img.shape[:2]
         blurred = cv2.blur(img, (max(3, w // 24) | 1, max(3, w // 24) | 1))
-        drops = self._drops[k]
-        img[drops] = np.minimum(blurred[drops].astype(np.int16) + 8, 255).astype(np.uint8)
+        cv2.add(blurred, (8, 8, 8, 0), dst=blurred)  # saturates at 255
+        cv2.copyTo(blurred, self._drops[k], img)
         if rng is None:
             return
         n = 25
-        p = rng.uniform([0.0, 0.0], [w, h], size=(n, 2))
+        p = rng.random((n, 2)) * (w, h)  # uniform over the image (the same draws as uniform)
         ln = rng.uniform(0.04, 0.09, size=(n, 1)) * h
         q = p + ln * np.array([0.25, 1.0])
         segs = np.rint(np.stack([p, q], 1) * (1 << SHIFT)).astype(np.int32)
@@ -272,5 +272,8 @@ class Renderer:
 
 def _pixels(pts: FloatArray, f: FloatArray, cx: float, cy: float) -> npt.NDArray[np.int32]:
     inv = f / pts[:, 2]
-    uv = np.stack([pts[:, 0] * inv + cx, pts[:, 1] * inv + cy], axis=-1)
-    return np.rint(np.clip(uv, -2e5, 2e5) * (1 << SHIFT)).astype(np.int32)
+    uv = pts[:, :2] * inv[:, None]
+    uv += (cx, cy)
+    np.clip(uv, -2e5, 2e5, out=uv)
+    uv *= 1 << SHIFT
+    return np.rint(uv, out=uv).astype(np.int32)
