@@ -451,8 +451,8 @@ class Risk:
             user's predicted footprint at some horizon, in [0, 1].
         p_collision_hold: the same for the driver's current input held over the horizon.
         min_ttc_s: the smaller of the constant-velocity time-to-collision and the first
-            horizon at which the predicted mean trajectory overlaps a road user
-            (``inf`` when neither happens within the horizon).
+            horizon by which both the predicted mean trajectory and the held-input
+            rollout overlap a road user (``inf`` when neither happens within the horizon).
         hold_ttc_s: first horizon at which the held-input rollout overlaps (``inf`` if none).
         confidence: share of the horizons up to the first conflict (all horizons when there
             is none) at which the arbiter trusts its chosen expert, in [0, 1].

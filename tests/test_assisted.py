@@ -146,3 +146,15 @@ def test_assisted_log_has_decisions_every_tick(assisted_runs: tuple[Path, Path])
         assert iv["magnitude"] >= 0
         assert set(iv["driver"]) == set(iv["applied"]) == {"road_wheel_angle_rad",
                                                            "accel_mps2"}
+
+
+def test_readme_assistance_example_is_valid() -> None:
+    from testbed.scenario import scenario_from_mapping
+
+    readme = (REPO / "README.md").read_text()
+    block = readme.split("## Assisted mode", 1)[1].split("```yaml\n", 1)[1].split("```", 1)[0]
+    raw = yaml.safe_load(SIGNALISED.read_text())
+    raw.update(yaml.safe_load(block))
+    sc = scenario_from_mapping(raw, "README.md")
+    assert sc.assistance.p_on == 0.9
+    assert sc.assistance.mpc_deadline_s is None

@@ -10,7 +10,8 @@ record (``testbed.loop.paired.pair_record``). Rates over the pairs:
 - ``collision_prevented_rate``: driver-only collisions that the assisted run avoided;
 - ``no_collision_rate``: hazardous pairs whose assisted run did not collide (the
   contract's ``prevented_rate``, lenient: a near miss counts as prevented);
-- ``induced_rate``: pairs where assisted collided and driver-only did not;
+- ``induced_rate``: pairs where assisted collided and driver-only did not
+  (``induced_offroad_rate``: assisted left the road and driver-only did not);
 - ``nuisance_rate``: non-hazardous pairs with at least one intervention.
 
 Cameras are off by default (the odometry stand-in reads none; rendering costs about 4 ms
@@ -91,6 +92,7 @@ def rates(pairs: list[dict[str, Any]]) -> dict[str, object]:
         "no_collision_rate": _rate(sum(not p["assisted_collision"] for p in haz), len(haz)),
         "collision_prevented_rate": _rate(sum(p["prevented"] for p in coll), len(coll)),
         "induced_rate": _rate(sum(p["induced"] for p in pairs), len(pairs)),
+        "induced_offroad_rate": _rate(sum(p["induced_offroad"] for p in pairs), len(pairs)),
         "nuisance_rate": _rate(sum(p["interventions"] > 0 for p in safe), len(safe)),
         "intervention_rate": _rate(sum(p["interventions"] > 0 for p in pairs), len(pairs)),
         "warning_rate": _rate(sum(p["warnings"] > 0 for p in pairs), len(pairs)),
@@ -153,13 +155,14 @@ def _pct(r: Any) -> str:
 def table_md(result: dict[str, Any]) -> str:
     """The evaluation as a Markdown table (one row per class, then overall)."""
     head = ("| class | pairs | hazardous | made safe | no collision | collisions prevented "
-            "| induced | nuisance | lead time [s] |")
-    lines = [head, "|" + "---|" * 9]
+            "| induced | induced off-road | nuisance | lead time [s] |")
+    lines = [head, "|" + "---|" * 10]
     rows = [*result["by_class"].items(), ("**overall**", result["overall"])]
     for name, r in rows:
         lines.append(f"| {name} | {r['pairs']} | {r['hazardous']} | {_pct(r['made_safe_rate'])}"
                      f" | {_pct(r['no_collision_rate'])} | "
                      f"{_pct(r['collision_prevented_rate'])} | {_pct(r['induced_rate'])} | "
+                     f"{_pct(r['induced_offroad_rate'])} | "
                      f"{_pct(r['nuisance_rate'])} | {r['lead_time_s_median'] or '-'} |")
     m = result["mpc"]
     lines.append("")

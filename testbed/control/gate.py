@@ -30,6 +30,10 @@ class GateConfig:
         min_confidence: confidence at or above which the prediction is trusted.
         min_on_ticks: ticks a WARN or INTERVENE lasts at least.
         release_ticks: consecutive low-risk ticks before going back to PASS.
+        require_hold: the collision probability that counts is the smaller of the
+            predicted trajectory's and the held input's (``Risk.p_collision_hold``): the
+            odometry prediction keeps the speed and so ignores a driver who is already
+            braking, which made approaching every queue look like a collision course.
     """
 
     p_on: float = 0.9
@@ -39,6 +43,7 @@ class GateConfig:
     min_confidence: float = 0.8
     min_on_ticks: int = 5
     release_ticks: int = 3
+    require_hold: bool = True
 
     def __post_init__(self) -> None:
         if not (0.0 <= self.p_off < self.p_on <= 1.0):
@@ -71,6 +76,10 @@ class Gate:
         """The action for this tick, given the risk monitor's estimate."""
         c = self.config
         p = risk.p_collision if math.isfinite(risk.p_collision) else 1.0
+        if c.require_hold and risk.prediction_valid:
+            # A driver already reacting (braking, steering away) is not corrected on the
+            # prediction alone: the held input must run into trouble too.
+            p = min(p, risk.p_collision_hold)
         ttc = risk.min_ttc_s if not math.isnan(risk.min_ttc_s) else 0.0
         high = p >= c.p_on or ttc <= c.ttc_on_s
         low = p <= c.p_off and ttc > c.ttc_off_s

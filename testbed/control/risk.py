@@ -174,7 +174,9 @@ class RiskMonitor:
         else:
             p, hits = self._spread_probability(world, fc, best_xy, best_heading, horizons, sigma)
         trusted = ~np.asarray(prediction.uncertain[: first + 1])
-        return Risk(world.time_s, p, p_hold, min(cv_ttc, path_ttc), hold_ttc,
+        # A predicted conflict counts from when both the predicted path and the held
+        # input have run into it (the later of the two first overlaps).
+        return Risk(world.time_s, p, p_hold, min(cv_ttc, max(path_ttc, hold_ttc)), hold_ttc,
                     float(np.mean(trusted)), _worst(fc, hits), len(fc), True)
 
     def _spread_probability(self, world: WorldState, fc: UserForecast, xy: FloatArray,

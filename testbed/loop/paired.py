@@ -5,7 +5,8 @@ at which the co-pilot changes the applied control they are the same episode; wha
 afterwards is the co-pilot's doing. The comparison (``pair_record``):
 
 - ``prevented``: the driver alone collided and the assisted run did not;
-- ``induced``: the assisted run collided and the driver alone did not;
+- ``induced``: the assisted run collided and the driver alone did not
+  (``induced_offroad``: the assisted run left the road and the driver alone did not);
 - ``made_safe``: the driver-only episode was hazardous (collision or min TTC < 1 s) and
   the assisted one was not (no collision and min TTC >= 1 s): the stricter success;
 - ``lead_time_s``: the driver-only collision's time minus the assisted run's first
@@ -45,6 +46,8 @@ def pair_record(driver_only: dict[str, Any], assisted: dict[str, Any]) -> dict[s
         "driver_only_hazardous": d_haz, "assisted_hazardous": a_haz,
         "prevented": d_coll and not a_coll, "induced": a_coll and not d_coll,
         "made_safe": d_haz and not a_haz,
+        "induced_offroad": assisted.get("outcome") == "offroad"
+        and driver_only.get("outcome") != "offroad",
         "lead_time_s": lead, "driver_only_collision_s": collision_s,
         "first_intervention_s": first,
         "interventions": assisted.get("interventions", 0),
