@@ -18,6 +18,8 @@ the camera rig's (rig.py).
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 import numpy.typing as npt
@@ -144,6 +146,9 @@ class Renderer:
         self.cams = tuple(Pinhole(m, config.width_px, config.height_px) for m in config.mounts)
         self._map = _MapBatch(geometry, len(self.cams))
         self._f = np.array([c.f_px for c in self.cams])
+        self._rot_mount = np.stack([c.rot_mount for c in self.cams])  # [K, 3, 3]
+        self._mount_xyz = np.array([[c.mount.x_m, c.mount.y_m, c.mount.z_m]
+                                    for c in self.cams])  # [K, 3]
         self._scenery = Scenery(geometry.signal_heads, light)
         self._bg = [background(c, light) for c in self.cams]
         self._gain = [headlight_gain(c, light) for c in self.cams] if light.night else []
@@ -175,9 +180,11 @@ class Renderer:
             rng: for the rain streaks (their only randomness); None draws none.
         """
         e = world.ego
-        poses = [c.pose(e.x_m, e.y_m, e.heading_rad) for c in self.cams]
-        rot = np.stack([p[0] for p in poses])  # [K, 3, 3] world to camera
-        centre = np.stack([p[1] for p in poses])  # [K, 3]
+        # Pinhole.pose for all cameras at once (the same arithmetic)
+        c, s = math.cos(e.heading_rad), math.sin(e.heading_rad)
+        ego_rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])  # mount -> map
+        rot = self._rot_mount @ ego_rot.T  # [K, 3, 3] world to camera
+        centre = np.array([e.x_m, e.y_m, 0.0]) + self._mount_xyz @ ego_rot.T  # [K, 3]
         imgs = [bg.copy() for bg in self._bg]
         self._draw_map(imgs, rot, centre)
         if self.light.night:
