@@ -200,7 +200,10 @@ def run_sensor_bench(out: Path, quick: bool = False) -> dict[str, Any]:
                      f"{r['p99_ms']:.3f} |")
     lines += ["", f"One core, {SENSOR_SCENARIO.name}, 3 cameras at 128x96; 1-minute load "
                   f"average of the machine while measuring: {os.getloadavg()[0]:.2f} "
-                  f"on {os.cpu_count()} cores (a loaded machine inflates every figure)."]
+                  f"on {os.cpu_count()} cores (a loaded machine inflates every figure).",
+              "Timed: one `SensorSuite.measure` call (CAN, IMU, GNSS, past trajectory and, "
+              "with cameras, rendering, blur and noise of the three images); the JPEG "
+              "encoding of the episode log happens in the log writer, outside it."]
     out.with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return result

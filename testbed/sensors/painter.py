@@ -12,9 +12,12 @@ visible.
 
 Speed: everything up to the OpenCV calls is done for all boxes of all cameras in one
 batch of numpy operations (the per-call overhead of numpy, not its arithmetic, is the
-cost at these sizes); what is left per face is one ``fillConvexPoly`` call. Faces are not
-merged into ``fillPoly`` calls: its rasteriser covers other pixels than
-``fillConvexPoly``'s, so merging would change the images.
+cost at these sizes); what is left per face is one ``fillConvexPoly`` call. The few faces
+that cross the near plane (a car beside a side camera: about one a tick in the bench
+scene) are clipped one by one in plain Python, with the arithmetic of ``clip_polygons``,
+and skipped if wholly outside the image. Faces are not merged into ``fillPoly`` calls:
+its rasteriser covers other pixels than ``fillConvexPoly``'s, so merging would change
+the images.
 """
 
 from __future__ import annotations

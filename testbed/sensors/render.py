@@ -6,11 +6,13 @@ gain on all of these, low-sun shadows, then the 3-D boxes (road users, signal he
 far to near (painter's algorithm; back faces culled, so the faces of one box never
 overlap), each followed by its lamps; last rain streaks, lens drops and sun glare.
 
-Speed: OpenCV's cost is per call, so the map is drawn with one ``fillPoly`` or
-``polylines`` call per kind of shape and camera; every map vertex of every camera is
-transformed and near-plane clipped in one batch of numpy operations (projection.py).
-Boxes are drawn one convex face per call, only those within the draw distance and in
-front of the camera.
+Speed: at these sizes the cost is per call (of OpenCV and of numpy), not per pixel, so
+the map is drawn with one ``fillPoly`` or ``polylines`` call per kind of shape and
+camera, every map vertex of every camera transformed and near-plane clipped in one batch
+of numpy operations (projection.py); the boxes of all cameras likewise go through one
+batch up to their ``fillConvexPoly`` calls, one per visible face (painter.py). Masked
+pixel updates (rain drops, shadows) use OpenCV's masked copy, not numpy's boolean
+indexing (ten times slower here).
 
 The images are noise-free; sensor effects (noise, blur, JPEG, faults, frame rate) are
 the camera rig's (rig.py).
