@@ -76,7 +76,11 @@ class ModelSpec:
     image_size: tuple[int, int] = (64, 48)
     threshold_m: float = UNCERTAIN_THRESHOLD_M
     samples: int = 32
-    network: NetworkConfig = field(default_factory=NetworkConfig)
+    # A narrower CNN than NetworkConfig's default: training cost on a 2-core CPU is the
+    # image child's (about 3x less at 8-16-16 channels), and 64x48 renders hold little
+    # detail that wider layers could use.
+    network: NetworkConfig = field(default_factory=lambda: NetworkConfig(
+        image_channels=(8, 16, 16)))
 
     def __post_init__(self) -> None:
         if self.past_degree < 0 or self.future_degree < 0 or self.components < 1:
