@@ -1,0 +1,73 @@
+"""testbed dataset -> train -> evaluate on small synthetic logs: files, keys, errors."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+from test_dataset import _pose_circle, _pose_line, write_log
+
+from testbed.cli import main
+from testbed.logs.dataset import build_dataset
+from testbed.logs.dataset_cut import CutOptions
+from testbed.predict.model import ModelSpec
+from testbed.predict.networks import ALL_CHILDREN, NetworkConfig
+from testbed.predict.pipeline import ablation_path, run_evaluation, run_training
+from testbed.predict.train import TrainConfig
+
+SPEC = ModelSpec(image_size=(16, 12), samples=4,
+                 network=NetworkConfig(image_channels=(4, 8), image_features=4,
+                                       trunk_widths=(32, 32)))
+SUMMARY_KEYS = {"test_samples", "variational_l2_3s_m", "odometry_l2_3s_m", "mixture_l2_3s_m",
+                "oracle_l2_3s_m", "better_expert_picked_share", "uncertain_detected_share",
+                "certain_undershoot_share", "ablation"}
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("pipe")
+    for i in range(30):
+        pose = _pose_line if i % 2 else (lambda k, r=15.0 + i: _pose_circle(k, radius=r))
+        write_log(root / "logs" / f"ep{i}" / "episode.mcap", n_ticks=90, pose=pose, seed=i,
+                  images=(12, 16), speed=10.0 if i % 2 else 8.0,  # the poses' speeds
+                  profile=("attentive", "distracted")[i % 2])
+    out = root / "data"
+    build_dataset(root / "logs", out, options=CutOptions(every_s=0.5), workers=1)
+    return out
+
+
+def test_train_then_evaluate(dataset: Path, tmp_path: Path) -> None:
+    model = tmp_path / "m.pt"
+    report = run_training(dataset, model, spec=SPEC, ablations=True,
+                          cfg=TrainConfig(epochs=2, batch_size=32, patience=5, threads=1))
+    assert model.is_file()
+    assert set(report["samples"]) == {"predictor", "estimator", "validation"}
+    for child in ALL_CHILDREN:
+        assert ablation_path(model, child).is_file()
+    out = tmp_path / "eval"
+    s = run_evaluation(model, dataset, out)
+    assert set(s) >= SUMMARY_KEYS
+    assert s["test_samples"] > 0
+    assert set(s["ablation"]) == {"full", *(f"w/o {c}" for c in ALL_CHILDREN)}
+    assert s["ablation"]["full"]["info_gain"] is None
+    assert all(math.isfinite(r["info_gain"]) for k, r in s["ablation"].items() if k != "full")
+    assert json.loads((out / "summary.json").read_text())["test_samples"] == s["test_samples"]
+    for name in ("evaluation.md", "temporal.png", "error_histogram.png",
+                 "error_vs_acceleration.png"):
+        assert (out / name).stat().st_size > 0, name
+    # the odometry expert is exact on these constant-turn-rate drives
+    assert s["odometry_l2_3s_m"] < 0.05
+
+
+def test_cli_errors_name_the_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["train", "--data", str(tmp_path / "none"), "--out", str(tmp_path / "m.pt")]) == 2
+    assert "none" in capsys.readouterr().err
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"junk")
+    assert main(["evaluate", "--model", str(bad), "--data", str(tmp_path),
+                 "--out", str(tmp_path / "e")]) == 2
+    assert "bad.pt" in capsys.readouterr().err
+    assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "m.pt"),
+                 "--epochs", "0"]) == 2
