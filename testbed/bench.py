@@ -133,6 +133,7 @@ def run_bench(out: Path, quick: bool = False) -> dict[str, Any]:
 
 
 SENSOR_SCENARIO = BENCH_DIR / "queues_70.yaml"
+SENSOR_PASSES = 3  # timing passes over the recorded ticks; each tick's least counts
 
 
 def _record_states(args: tuple[str, int, int]) -> tuple[list[Any], Any]:
@@ -157,15 +158,19 @@ def _time_sensors(args: tuple[list[Any], Any, str, bool]) -> dict[str, Any]:
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     cv2.setNumThreads(1)
-    suite = SensorSuite(np.random.default_rng(0), camera=CameraConfig() if cameras else None,
-                        geometry=geometry, weather=Weather(weather))
     driver = DriverInput(0.0, 0.2, 0.0)
-    ms = []
-    for s in states:
-        t0 = time.perf_counter()
-        suite.measure(s, driver)
-        ms.append(1e3 * (time.perf_counter() - t0))
-    arr = np.array(ms[10:])  # the first ticks warm caches up
+    ms = np.zeros((SENSOR_PASSES, len(states)))
+    for k in range(SENSOR_PASSES):  # the same seed: every pass does the same work
+        suite = SensorSuite(np.random.default_rng(0),
+                            camera=CameraConfig() if cameras else None, geometry=geometry,
+                            weather=Weather(weather))
+        for i, s in enumerate(states):
+            t0 = time.perf_counter()
+            suite.measure(s, driver)
+            ms[k, i] = 1e3 * (time.perf_counter() - t0)
+    # The least of the passes per tick: what the tick costs without the time other
+    # processes took from the core (on a loaded machine that is most of the spread).
+    arr = ms.min(axis=0)[10:]  # the first ticks warm caches up
     return {"mean_ms": float(arr.mean()), "p50_ms": float(np.percentile(arr, 50)),
             "p99_ms": float(np.percentile(arr, 99)), "ticks": len(arr)}
 
@@ -203,7 +208,8 @@ def run_sensor_bench(out: Path, quick: bool = False) -> dict[str, Any]:
                   f"on {os.cpu_count()} cores (a loaded machine inflates every figure).",
               "Timed: one `SensorSuite.measure` call (CAN, IMU, GNSS, past trajectory and, "
               "with cameras, rendering, blur and noise of the three images); the JPEG "
-              "encoding of the episode log happens in the log writer, outside it."]
+              "encoding of the episode log happens in the log writer, outside it. Each "
+              f"tick counts with the least of {SENSOR_PASSES} passes over the same ticks."]
     out.with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return result
