@@ -191,7 +191,7 @@ class Scenery:
         n = len(keep)
         body = Boxes(xy, hd, ln, wd, np.full(n, 0.12), body_h,
                      np.repeat(base[:, None], 5, 1), np.arange(n))
-        c = np.flatnonzero(cabin & detail)
+        c = (cabin & detail).nonzero()[0]
         hc, lc = hd[c], ln[c]
         back = np.stack([np.cos(hc), np.sin(hc)], 1) * (0.1 * lc)[:, None]
         glass = np.empty((len(c), 5, 3))
@@ -210,7 +210,7 @@ class Scenery:
         ego_xy = np.array([e.x_m, e.y_m])
         o = world.others
         dist = np.hypot(*(o.xy_m - ego_xy).T) if len(o) else np.zeros(0)
-        keep = np.flatnonzero(dist < reach_m)
+        keep = (dist < reach_m).nonzero()[0]
         body, cab = self.user_boxes(world, keep, dist[keep] < detail_m)
         nu = len(body.owner) + len(cab.owner)
         hb = self.head_boxes

@@ -38,6 +38,7 @@ from testbed.sensors.projection import (
 )
 
 IntArray = npt.NDArray[np.int64]
+_all = np.logical_and.reduce
 _SCALE = float(1 << SHIFT)
 _LampDraw = tuple[tuple[int, int], int, tuple[float, ...]]
 
@@ -60,15 +61,15 @@ def paint_boxes(imgs: list[U8Image], cams: tuple[Pinhole, ...], rot: FloatArray,
     cc = ((corners.reshape(-1, 3)[None] - centre[:, None]) @ rot.transpose(0, 2, 1)
           ).reshape(k_cams, n_box, 8, 3)
     x, z = cc[..., 0], cc[..., 2]
-    zmin, zmax = z.min(2), z.max(2)  # [K, B]
+    zmin, zmax = np.minimum.reduce(z, 2), np.maximum.reduce(z, 2)  # [K, B]
     tan_half = np.array([math.tan(math.radians(c.mount.hfov_deg) / 2.0) * 1.02
                          for c in cams])[:, None, None]
     tz = tan_half * z
-    out = (zmin > near_m) & ((x > tz).all(2) | (x < -tz).all(2))
-    ks, bs = np.nonzero((zmax > near_m) & (zmin < far_m) & ~out)  # shown (camera, box)
+    out = (zmin > near_m) & (_all(x > tz, 2) | _all(x < -tz, 2))
+    ks, bs = ((zmax > near_m) & (zmin < far_m) & ~out).nonzero()  # shown (camera, box)
     if len(ks) == 0:
         return
-    fcent = corners[:, FACES].mean(axis=2)  # [B, 5, 3]
+    fcent = np.add.reduce(corners[:, FACES], 2) / 4  # [B, 5, 3]: .mean(2), less overhead
     facing = np.einsum("kbfi,bfi->kbf", centre[:, None, None] - fcent, normals) > 0.0
     d = boxes.xy_m[None] - centre[:, None, :2]
     depth = np.hypot(d[..., 0], d[..., 1])  # [K, B]
@@ -78,7 +79,7 @@ def paint_boxes(imgs: list[U8Image], cams: tuple[Pinhole, ...], rot: FloatArray,
     np.maximum.at(obj_depth, obj, depth[ks, bs])
     rank = np.lexsort((bs, -obj_depth[obj], ks))  # per camera: objects far to near
     ok, ob = ks[rank], bs[rank]
-    si, fi = np.nonzero(facing[ok, ob])
+    si, fi = facing[ok, ob].nonzero()
     if len(si) == 0:
         return
     fk, fb = ok[si], ob[si]  # camera and box of each face to draw, in drawing order
@@ -87,7 +88,7 @@ def paint_boxes(imgs: list[U8Image], cams: tuple[Pinhole, ...], rot: FloatArray,
     cx, cy = cams[0].cx_px, cams[0].cy_px
     # Faces reaching behind the near plane are few (a car beside a side camera): they are
     # clipped one by one, in plain Python, which is cheaper than numpy at that count.
-    ci = np.flatnonzero(polys[..., 2].min(1) < near_m).tolist()
+    ci = (np.minimum.reduce(polys[..., 2], 1) < near_m).nonzero()[0].tolist()
     cut = polys[ci].tolist()
     behind = [i for i, p in zip(ci, cut, strict=True) if max(v[2] for v in p) < near_m]
     after = _lamps_after(cams, rot, centre, lamps, near_m, fk, fb, facing, n_box, behind)
@@ -144,7 +145,7 @@ def _lamps_after(cams: tuple[Pinhole, ...], rot: FloatArray, centre: FloatArray,
     vis = (where >= 0) & facing[:, lamps.box, lamps.face]
     pc = (lamps.xyz_m[None] - centre[:, None]) @ rot.transpose(0, 2, 1)  # [K, L, 3]
     vis &= pc[..., 2] > near_m
-    lk, li = np.nonzero(vis)
+    lk, li = vis.nonzero()
     if len(lk) == 0:
         return {}
     f_px = np.array([c.f_px for c in cams])[lk]
@@ -207,7 +208,7 @@ def paint_shadows(imgs: list[U8Image], cams: tuple[Pinhole, ...], rot: FloatArra
     tip[..., :2] += reach[:, None, None] * d
     ground = np.concatenate([foot, tip], 1)  # [n, 8, 3]
     pts = (ground[None] - centre[:, None, None]) @ rot.transpose(0, 2, 1)[:, None]  # [K,n,8,3]
-    sk, si = np.nonzero(pts[..., 2].min(2) > near_m)
+    sk, si = (np.minimum.reduce(pts[..., 2], 2) > near_m).nonzero()
     if len(sk) == 0:
         return
     f_px = np.array([c.f_px for c in cams])[sk]

@@ -52,7 +52,7 @@ def clip_polygons(pts: FloatArray, ids: IntArray, nxt: IntArray, near: float
     z = pts[:, 2]
     inside = z >= near
     cross = inside != inside[nxt]
-    ce = np.flatnonzero(cross)
+    ce = cross.nonzero()[0]
     p, q = pts[ce], pts[nxt[ce]]
     t = (near - p[:, 2]) / (q[:, 2] - p[:, 2])
     hit = p + t[:, None] * (q - p)
@@ -115,7 +115,7 @@ def split_rings(uv: npt.NDArray[np.int32], ids: IntArray, min_len: int = 3
     change = np.empty(len(ids), bool)
     change[0] = True
     np.not_equal(ids[1:], ids[:-1], out=change[1:])
-    starts = np.flatnonzero(change)
+    starts = change.nonzero()[0]
     ends = np.append(starts[1:], len(ids))
     good = ends - starts >= min_len
     rings = [uv[a:b] for a, b in zip(starts[good].tolist(), ends[good].tolist(), strict=True)]

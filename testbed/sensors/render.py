@@ -220,7 +220,7 @@ class Renderer:
             seg = ((mb.seg.reshape(1, -1, 3) - centre[:, None]) @ rot_t).reshape(-1, 2, 3)
             a3, b3, keep = clip_segments(seg[:, 0], seg[:, 1], NEAR_M)
             keep &= np.minimum(a3[:, 2], b3[:, 2]) < self.config.draw_distance_m
-            sid = np.flatnonzero(keep)
+            sid = keep.nonzero()[0]
             ab = np.stack([a3[sid], b3[sid]], 1).reshape(-1, 3)
             uv = _pixels(ab, np.repeat(f[sid // mb.n_segs], 2), cx, cy).reshape(-1, 2, 2)
             lines = list(uv)
