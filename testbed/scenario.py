@@ -12,21 +12,19 @@ Validation is done by pydantic in strict JSON mode over these plain dataclasses.
 from __future__ import annotations
 
 import enum
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-from pydantic import ConfigDict, TypeAdapter, ValidationError
+from pydantic import ConfigDict, TypeAdapter
 
 from testbed.datatypes import Manoeuvre
-from testbed.errors import InputError
 from testbed.sensors.camera import CameraConfig
 from testbed.sensors.can import CanConfig
 from testbed.sensors.gnss import GnssConfig
 from testbed.sensors.imu import ImuConfig
+from testbed.strict_yaml import read_yaml, validate
 
 _STRICT = ConfigDict(extra="forbid")
 
@@ -336,84 +334,11 @@ class Scenario:
 _ADAPTER = TypeAdapter(Scenario)
 
 
-def _format_loc(loc: tuple[int | str, ...]) -> str:
-    out = ""
-    for part in loc:
-        if isinstance(part, int):
-            out += f"[{part}]"
-        else:
-            out += f".{part}" if out else str(part)
-    return out
-
-
 def scenario_from_mapping(raw: Any, source: str | Path = "<scenario>") -> Scenario:
     """Validate an already-parsed mapping into a Scenario (strict)."""
-    if not isinstance(raw, dict):
-        raise InputError(source, "", "a scenario file must be a YAML mapping at the top level")
-    if "source" in raw:
-        raise InputError(source, "source", "unknown key")
-    try:
-        scenario = _ADAPTER.validate_json(json.dumps({**raw, "source": str(source)}), strict=True)
-    except ValidationError as exc:
-        errors = exc.errors()
-        # An unknown key usually explains a "missing" one next to it: report it first.
-        errors.sort(key=lambda e: e["type"] not in ("unexpected_keyword_argument",
-                                                    "extra_forbidden"))
-        err = errors[0]
-        loc = _format_loc(tuple(err["loc"]))
-        msg = err["msg"]
-        if err["type"] == "unexpected_keyword_argument" or err["type"] == "extra_forbidden":
-            msg = "unknown key"
-        elif err["type"] == "missing" or err["type"] == "missing_argument":
-            msg = "required key is missing"
-        elif msg.startswith("Value error, "):
-            msg = msg.removeprefix("Value error, ")
-            # Checks in __post_init__ say "field: what is wrong": name the leaf field.
-            head, sep, rest = msg.partition(": ")
-            if sep and head.isidentifier():
-                loc = f"{loc}.{head}" if loc else head
-                msg = rest
-        elif "input" in err and err["type"] not in ("missing",):
-            msg = f"{msg} (got {err['input']!r})"
-        raise InputError(source, loc, msg) from None
-    except (TypeError, ValueError):  # json.dumps of odd YAML values (dates, sets)
-        where, value = _first_unsupported(raw, "")
-        raise InputError(source, where, f"unsupported value {value!r} "
-                                        f"({type(value).__name__}); quote it") from None
-    return scenario
-
-
-def _first_unsupported(value: Any, where: str) -> tuple[str, Any]:
-    """Path and value of the first thing in parsed YAML that JSON cannot hold."""
-    if isinstance(value, dict):
-        for k, v in value.items():
-            if not isinstance(k, str):
-                return f"{where}.{k}" if where else str(k), k
-            found = _first_unsupported(v, f"{where}.{k}" if where else k)
-            if found[0] != "" or found[1] is not None:
-                return found
-        return "", None
-    if isinstance(value, list):
-        for i, v in enumerate(value):
-            found = _first_unsupported(v, f"{where}[{i}]")
-            if found[0] != "" or found[1] is not None:
-                return found
-        return "", None
-    if value is None or isinstance(value, str | int | float | bool):
-        return "", None
-    return where, value
+    return validate(_ADAPTER, raw, source, "scenario")
 
 
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario YAML file."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "", "scenario file not found")
-    try:
-        with path.open(encoding="utf-8") as fh:
-            raw = yaml.safe_load(fh)
-    except yaml.YAMLError as exc:
-        raise InputError(path, "", f"not valid YAML: {exc}") from None
-    except UnicodeDecodeError:
-        raise InputError(path, "", "not a UTF-8 text file") from None
-    return scenario_from_mapping(raw, path)
+    return scenario_from_mapping(read_yaml(path, "scenario"), Path(path))

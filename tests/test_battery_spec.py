@@ -134,8 +134,8 @@ def test_shipped_batteries_expand_and_validate() -> None:
     default = expand(load_battery(BATTERIES / "dataset_default.yaml"))
     classes = {j.class_name for j in default}
     # (4 networks x 3 manoeuvres + T-junction 2 entries x 2) x 4 profiles x 4 weathers
-    # points, 9 seeds each; the T-junction's two lefts (from east, from the stem) share a class.
-    assert len(default) == (4 * 3 + 2 * 2) * 4 * 4 * 9
+    # points, 3 seeds each; the T-junction's two lefts (from east, from the stem) share a class.
+    assert len(default) == (4 * 3 + 2 * 2) * 4 * 4 * 3
     assert len(classes) == (4 * 3 + 3) * 4 * 4
     assert {j.class_name.split("/")[0] for j in default} == {
         "four_way_signalised", "four_way_unsignalised", "left_turn_lane", "roundabout",

@@ -42,8 +42,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
-from pydantic import ConfigDict, TypeAdapter, ValidationError
+from pydantic import ConfigDict, TypeAdapter
 
 from testbed.datatypes import Manoeuvre
 from testbed.errors import InputError
@@ -58,6 +57,8 @@ from testbed.scenario import (
     WeatherConfig,
     load_scenario,
 )
+from testbed.strict_yaml import read_yaml
+from testbed.strict_yaml import validate as validate_strict
 
 _STRICT = ConfigDict(extra="forbid")
 #: Sweep axes in expansion order (the grid's product iterates the last one fastest).
@@ -207,69 +208,14 @@ class EpisodeJob:
 _ADAPTER = TypeAdapter(Battery)
 
 
-def _format_loc(loc: tuple[int | str, ...]) -> str:
-    out = ""
-    for part in loc:
-        if isinstance(part, int):
-            out += f"[{part}]"
-        else:
-            out += f".{part}" if out else str(part)
-    return out
-
-
-def _clean_loc(loc: tuple[int | str, ...]) -> tuple[int | str, ...]:
-    # pydantic names the union branch it tried ("tuple[...]", "int", "Range"): drop those.
-    return tuple(p for p in loc if isinstance(p, int) or p.isidentifier())
-
-
 def battery_from_mapping(raw: Any, source: str | Path = "<battery>") -> Battery:
     """Validate an already-parsed mapping into a Battery (strict)."""
-    if not isinstance(raw, dict):
-        raise InputError(source, "", "a battery file must be a YAML mapping at the top level")
-    if "source" in raw:
-        raise InputError(source, "source", "unknown key")
-    try:
-        text = json.dumps({**raw, "source": str(source)})
-    except (TypeError, ValueError):
-        raise InputError(source, "", "unsupported YAML value (dates, sets, non-string keys);"
-                                     " quote it") from None
-    try:
-        return _ADAPTER.validate_json(text, strict=True)
-    except ValidationError as exc:
-        errors = exc.errors()
-        unknown = ("unexpected_keyword_argument", "extra_forbidden")
-        errors.sort(key=lambda e: e["type"] not in unknown)
-        err = errors[0]
-        loc = _format_loc(_clean_loc(tuple(err["loc"])))
-        msg = err["msg"]
-        if err["type"] in unknown:
-            msg = "unknown key"
-        elif err["type"] in ("missing", "missing_argument"):
-            msg = "required key is missing"
-        elif msg.startswith("Value error, "):
-            msg = msg.removeprefix("Value error, ")
-            head, sep, rest = msg.partition(": ")
-            if sep and head.isidentifier():
-                loc = f"{loc}.{head}" if loc else head
-                msg = rest
-        elif "input" in err:
-            msg = f"{msg} (got {err['input']!r})"
-        raise InputError(source, loc, msg) from None
+    return validate_strict(_ADAPTER, raw, source, "battery")
 
 
 def load_battery(path: str | Path) -> Battery:
     """Read and validate a battery YAML file (its base scenarios are read by expand)."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "", "battery file not found")
-    try:
-        with path.open(encoding="utf-8") as fh:
-            raw = yaml.safe_load(fh)
-    except yaml.YAMLError as exc:
-        raise InputError(path, "", f"not valid YAML: {exc}") from None
-    except UnicodeDecodeError:
-        raise InputError(path, "", "not a UTF-8 text file") from None
-    return battery_from_mapping(raw, path)
+    return battery_from_mapping(read_yaml(path, "battery"), Path(path))
 
 
 def _seed_list(seeds: int | tuple[int, ...]) -> tuple[int, ...]:
