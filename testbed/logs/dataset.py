@@ -16,7 +16,6 @@ Same logs and options give byte-identical shards.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import multiprocessing as mp
 import traceback
@@ -65,14 +64,6 @@ class LogSource:
         return self.sha256[:16]
 
 
-def file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def find_logs(root: Path) -> tuple[list[Path], list[Path]]:
     """Finished logs (sorted by relative path) and unfinished ``.partial`` ones under root."""
     finished = sorted((p for p in root.rglob("*.mcap")
@@ -83,7 +74,7 @@ def find_logs(root: Path) -> tuple[list[Path], list[Path]]:
 
 
 def _log_sources(paths: list[Path], root: Path) -> list[LogSource]:
-    return [LogSource(str(p), p.relative_to(root).as_posix(), file_sha256(p)) for p in paths]
+    return [LogSource(str(p), p.relative_to(root).as_posix(), store.file_sha256(p)) for p in paths]
 
 
 # --- battery: run the jobs into logs ------------------------------------------------------
@@ -122,7 +113,7 @@ def _battery_logs(jobs: list[Any], out: Path, workers: int
                 failed.append({k: res[k] for k in ("job_id", "class_name", "seed", "error")})
     failed.sort(key=lambda r: str(r["job_id"]))
     logs = [LogSource(str(log_of(j.id)), f"{LOGS_DIR}/{j.id}/{LOG_NAME}",
-                      file_sha256(log_of(j.id)), j.id)
+                      store.file_sha256(log_of(j.id)), j.id)
             for j in jobs if log_of(j.id).is_file()]
     return logs, failed
 
@@ -233,7 +224,7 @@ def build_dataset(source: str | Path, out: str | Path, *, options: CutOptions | 
 
         _battery, jobs = plan(src)
         head_source: dict[str, Any] = {
-            "kind": "battery", "battery": src.name, "battery_sha256": file_sha256(src),
+            "kind": "battery", "battery": src.name, "battery_sha256": store.file_sha256(src),
             "jobs": [j.id for j in jobs]}
         head = {"schema_version": store.SCHEMA_VERSION, "options": opts, "source": head_source}
         old = _claim(out, head, overwrite)

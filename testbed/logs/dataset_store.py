@@ -153,12 +153,12 @@ def write_shard(root: Path, index: int, samples: EpisodeSamples, first_sample: i
             np.save(fh, np.ascontiguousarray(arr), allow_pickle=False)
             fh.flush()
             os.fsync(fh.fileno())
-        files[name] = _sha256(path)
+        files[name] = file_sha256(path)
     meta_path = tmp / "meta.parquet"
     pq.write_table(_meta_table(samples.meta, first_sample), meta_path, compression="zstd")
     with open(meta_path, "rb") as fh:
         os.fsync(fh.fileno())
-    files["meta.parquet"] = _sha256(meta_path)
+    files["meta.parquet"] = file_sha256(meta_path)
     entry = {"name": shard_name(index), "samples": len(samples), "first_sample": first_sample,
              "end": list(end), "sha256": files}
     write_json_atomic(tmp / "info.json", entry)
@@ -170,7 +170,8 @@ def write_shard(root: Path, index: int, samples: EpisodeSamples, first_sample: i
     return entry
 
 
-def _sha256(path: Path) -> str:
+def file_sha256(path: Path) -> str:
+    """sha256 of a file's bytes, read in 1 MiB blocks."""
     h = hashlib.sha256()
     with open(path, "rb") as fh:
         for block in iter(lambda: fh.read(1 << 20), b""):
