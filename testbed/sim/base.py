@@ -5,8 +5,12 @@ from __future__ import annotations
 import abc
 from types import TracebackType
 
+import numpy as np
+
 from testbed.datatypes import AppliedControl, EgoState, WorldState
 from testbed.registry import Registry
+from testbed.scenario import Scenario
+from testbed.sim.dynamics import DEFAULT_VEHICLE, VehicleParams
 from testbed.sim.mapgeometry import MapGeometry
 from testbed.sim.route import EgoRoute
 
@@ -19,6 +23,19 @@ class World(abc.ABC):
     """
 
     route: EgoRoute
+
+    def __init__(self, scenario: Scenario, network: object, route: EgoRoute, seed: int,
+                 rng: np.random.Generator, vehicle: VehicleParams = DEFAULT_VEHICLE) -> None:
+        """What every backend keeps: the scenario, its network and route, the seed, the
+        world's random generator (every draw of the backend comes from it) and the ego's
+        vehicle parameters."""
+        self.scenario = scenario
+        self.network = network
+        self.route = route
+        self.seed = seed
+        self.vehicle = vehicle
+        self._rng = rng
+        self._dt = scenario.step_s
 
     @abc.abstractmethod
     def reset(self) -> WorldState:

@@ -204,13 +204,8 @@ class HighwayWorld(World):
     def __init__(self, scenario: Scenario, network: HighwayRoad, route: EgoRoute,
                  net: object, seed: int, rng: np.random.Generator,
                  vehicle: VehicleParams = DEFAULT_VEHICLE) -> None:
-        self.scenario = scenario
-        self.network = network
-        self.route = route
-        self.seed = seed
-        self.vehicle = vehicle
-        self._rng = rng
-        self._dt = scenario.step_s
+        super().__init__(scenario, network, route, seed, rng, vehicle)
+        self.network: HighwayRoad = network
         self._geometry = map_geometry(network)
         self._turn_signal = {lane.id.rsplit(":", 1)[0]: _TURN_SIGNAL.get(movement(lane), 0)
                              for lane in network.junction_lanes()}

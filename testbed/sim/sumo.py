@@ -65,13 +65,8 @@ class SumoWorld(World):
     def __init__(self, scenario: Scenario, network: BuiltNetwork, route: EgoRoute,
                  net: object, seed: int, rng: np.random.Generator,
                  vehicle: VehicleParams = DEFAULT_VEHICLE) -> None:
-        self.scenario = scenario
-        self.network = network
-        self.route = route
-        self.seed = seed
-        self.vehicle = vehicle
-        self._rng = rng
-        self._dt = scenario.step_s
+        super().__init__(scenario, network, route, seed, rng, vehicle)
+        self.network: BuiltNetwork = network
         src = scenario.source or "<scenario>"
         validate_net_file(network.net_file, src)
         # Validated now, so a bad flow fails before anything runs.
