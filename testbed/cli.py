@@ -167,8 +167,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
             raise InputError(f"--{name.replace('_', '-')}", "", "must be >= 1")
     if not args.lr > 0:
         raise InputError("--lr", "", f"must be positive, got {args.lr}")
+    if args.samples_per_epoch is not None and args.samples_per_epoch < 2:
+        raise InputError("--samples-per-epoch", "", "must be >= 2")
     cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
-                      patience=args.patience, seed=args.seed, threads=args.threads)
+                      patience=args.patience, seed=args.seed, threads=args.threads,
+                      samples_per_epoch=args.samples_per_epoch)
     report = run_training(Path(args.data), Path(args.out), cfg=cfg, ablations=args.ablations)
     print(json.dumps(report["train_s"]), f"-> {args.out}")
     return 0
@@ -261,6 +264,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--patience", type=int, default=6, help="early-stopping epochs")
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    tr.add_argument("--samples-per-epoch", type=int, default=None,
+                    help="samples drawn per epoch (default: the whole split)")
     tr.add_argument("--ablations", action="store_true",
                     help="also train one variant per removed input (Table I)")
     tr.set_defaults(func=_cmd_train)

@@ -58,7 +58,7 @@ class EpisodeSetup:
             import testbed.sim.sumo  # noqa: F401  (registers the backend)
 
         world_cls = BACKENDS.get(str(self.scenario.backend))
-        return world_cls(self.scenario, self.network, self.route, self.net,  # type: ignore[call-arg]
+        return world_cls(self.scenario, self.network, self.route, self.net,
                          self.seed, rng)
 
 

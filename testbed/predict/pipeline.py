@@ -106,7 +106,7 @@ def run_training(data_dir: Path, model_path: Path, *, spec: ModelSpec | None = N
     plan = {"data": str(Path(data_dir).resolve()), "dataset_sha": ds.manifest.get("sha256", ""),
             "shards": len(ds.shards), "samples": len(ds), "spec": spec.to_dict(),
             "config": {k: getattr(cfg, k) for k in ("epochs", "batch_size", "lr", "patience",
-                                                    "seed")}}
+                                                    "seed", "samples_per_epoch")}}
     work.mkdir(parents=True, exist_ok=True)
     plan_file = work / "plan.json"
     if plan_file.exists() and json.loads(plan_file.read_text()) != plan:

@@ -81,6 +81,8 @@ class TrainConfig:
         patience: stop after this many epochs without a better validation loss.
         seed: seeds torch, the batch order and dropout.
         threads: torch CPU threads.
+        samples_per_epoch: draw this many samples (without replacement) per epoch instead
+            of the whole split: a fixed compute budget per epoch on a large dataset.
         loss: GMM regulariser weights.
     """
 
@@ -90,6 +92,7 @@ class TrainConfig:
     patience: int = 6
     seed: int = 0
     threads: int = 2
+    samples_per_epoch: int | None = None
     loss: GmmLossWeights = field(default_factory=GmmLossWeights)
 
     def __post_init__(self) -> None:
@@ -97,6 +100,8 @@ class TrainConfig:
             raise ValueError("TrainConfig: epochs, patience, threads >= 1; batch_size >= 2")
         if not (math.isfinite(self.lr) and self.lr > 0):
             raise ValueError(f"TrainConfig.lr must be > 0, got {self.lr}")
+        if self.samples_per_epoch is not None and self.samples_per_epoch < 2:
+            raise ValueError("TrainConfig.samples_per_epoch must be >= 2")
 
 
 class Prepared(NamedTuple):
@@ -225,10 +230,10 @@ def _epochs(model: TrajectoryModel, net: torch.nn.Module, loss_fn: Loss, train: 
         gen = torch.Generator().manual_seed(cfg.seed * 1000 + stage_seed * 100
                                             + state["epoch"])
         torch.manual_seed(cfg.seed * 1000 + stage_seed * 100 + state["epoch"])
-        order = torch.randperm(n, generator=gen)
+        order = torch.randperm(n, generator=gen)[:cfg.samples_per_epoch or n]
         net.train()
         total, count = 0.0, 0
-        for lo in range(0, n - 1, cfg.batch_size):
+        for lo in range(0, len(order) - 1, cfg.batch_size):
             idx = order[lo:lo + cfg.batch_size]
             if len(idx) < 2:  # batch norm needs two samples
                 continue
@@ -318,5 +323,6 @@ def train_model(spec: ModelSpec, predictor_data: Prepared, estimator_data: Prepa
         # wall-clock figures of this training run (not part of any test)
         "train_s": {"predictor": round(t1 - t0, 1), "estimator": round(t2 - t1, 1)},
         "config": {"epochs": cfg.epochs, "batch_size": cfg.batch_size, "lr": cfg.lr,
-                   "patience": cfg.patience, "seed": cfg.seed}})
+                   "patience": cfg.patience, "seed": cfg.seed,
+                   "samples_per_epoch": cfg.samples_per_epoch}})
     return model.eval()

@@ -24,11 +24,13 @@ class World(abc.ABC):
 
     route: EgoRoute
 
-    def __init__(self, scenario: Scenario, network: object, route: EgoRoute, seed: int,
-                 rng: np.random.Generator, vehicle: VehicleParams = DEFAULT_VEHICLE) -> None:
+    def __init__(self, scenario: Scenario, network: object, route: EgoRoute, net: object,
+                 seed: int, rng: np.random.Generator,
+                 vehicle: VehicleParams = DEFAULT_VEHICLE) -> None:
         """What every backend keeps: the scenario, its network and route, the seed, the
         world's random generator (every draw of the backend comes from it) and the ego's
-        vehicle parameters."""
+        vehicle parameters. ``net`` is the parsed network where the backend has one
+        (sumolib's for SUMO), for the backend's own use."""
         self.scenario = scenario
         self.network = network
         self.route = route

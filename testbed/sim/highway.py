@@ -204,7 +204,7 @@ class HighwayWorld(World):
     def __init__(self, scenario: Scenario, network: HighwayRoad, route: EgoRoute,
                  net: object, seed: int, rng: np.random.Generator,
                  vehicle: VehicleParams = DEFAULT_VEHICLE) -> None:
-        super().__init__(scenario, network, route, seed, rng, vehicle)
+        super().__init__(scenario, network, route, net, seed, rng, vehicle)
         self.network: HighwayRoad = network
         self._geometry = map_geometry(network)
         self._turn_signal = {lane.id.rsplit(":", 1)[0]: _TURN_SIGNAL.get(movement(lane), 0)

@@ -65,7 +65,7 @@ class SumoWorld(World):
     def __init__(self, scenario: Scenario, network: BuiltNetwork, route: EgoRoute,
                  net: object, seed: int, rng: np.random.Generator,
                  vehicle: VehicleParams = DEFAULT_VEHICLE) -> None:
-        super().__init__(scenario, network, route, seed, rng, vehicle)
+        super().__init__(scenario, network, route, net, seed, rng, vehicle)
         self.network: BuiltNetwork = network
         src = scenario.source or "<scenario>"
         validate_net_file(network.net_file, src)
