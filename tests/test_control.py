@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -171,7 +172,8 @@ def test_unavoidable_overlap_uses_slack_not_an_exception(copilot: ParallelAutono
 
 
 def test_gate_hysteresis_does_not_chatter() -> None:
-    gate = Gate(GateConfig(p_on=0.3, p_off=0.1, min_on_ticks=2, release_ticks=2))
+    gate = Gate(GateConfig(p_on=0.3, p_off=0.1, min_on_ticks=2, release_ticks=2,
+                           p_within_ttc_s=None))
 
     def risk(p: float, conf: float = 1.0) -> Risk:
         return Risk(0.0, p, p, math.inf, math.inf, conf)
@@ -183,6 +185,20 @@ def test_gate_hysteresis_does_not_chatter() -> None:
     gate.reset()
     assert gate.decide(risk(0.5, conf=0.2)).action is GateAction.WARN
     assert gate.decide(risk(0.5, conf=1.0)).action is GateAction.INTERVENE
+
+
+def test_gate_acts_on_probability_only_for_a_near_conflict_the_driver_keeps_to() -> None:
+    gate = Gate(GateConfig(p_on=0.9, p_within_ttc_s=1.5))
+
+    def decide(p: float, p_hold: float, ttc: float) -> GateAction:
+        gate.reset()
+        return gate.decide(Risk(0.0, p, p_hold, ttc, ttc, 1.0)).action
+
+    assert decide(1.0, 1.0, math.inf) is GateAction.PASS  # conflict beyond the horizon
+    assert decide(1.0, 1.0, 2.5) is GateAction.PASS  # still time for the driver
+    assert decide(1.0, 1.0, 1.4) is GateAction.INTERVENE
+    assert decide(1.0, 0.2, 1.4) is GateAction.PASS  # the driver is already reacting
+    assert decide(0.0, 0.0, 0.9) is GateAction.INTERVENE  # time-to-collision alone
 
 
 def test_half_plane_separates_boxes_on_the_current_side() -> None:
@@ -214,3 +230,11 @@ def test_commands_stay_finite_for_a_stopped_ego(copilot: ParallelAutonomy) -> No
                                                                yaw_rate_radps=0.0))
     cmd = copilot.correct(world, driver, AppliedControl(0.0, -9.0))
     assert within_bounds(cmd, 0.0)
+
+
+def test_bench_mpc_refuses_a_non_positive_tick_count(tmp_path: Path) -> None:
+    from testbed.cli import main
+
+    out = tmp_path / "mpc.json"
+    assert main(["bench", "--mpc", "--max-ticks", "0", "--out", str(out)]) == 2
+    assert not out.exists()

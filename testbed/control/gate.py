@@ -34,6 +34,11 @@ class GateConfig:
             predicted trajectory's and the held input's (``Risk.p_collision_hold``): the
             odometry prediction keeps the speed and so ignores a driver who is already
             braking, which made approaching every queue look like a collision course.
+        p_within_ttc_s: a high collision probability raises the risk only once the
+            predicted conflict is at most this far ahead (``Risk.min_ttc_s``; None: at
+            any horizon). Correcting as late as braking still avoids the conflict leaves
+            the drivers who recover on their own alone (a distracted driver often
+            does, 1-2 s before the conflict).
     """
 
     p_on: float = 0.9
@@ -44,6 +49,7 @@ class GateConfig:
     min_on_ticks: int = 5
     release_ticks: int = 3
     require_hold: bool = True
+    p_within_ttc_s: float | None = 1.5
 
     def __post_init__(self) -> None:
         if not (0.0 <= self.p_off < self.p_on <= 1.0):
@@ -52,6 +58,8 @@ class GateConfig:
             raise ValueError("GateConfig: need 0 <= ttc_on_s < ttc_off_s")
         if not (0.0 <= self.min_confidence <= 1.0):
             raise ValueError("GateConfig.min_confidence must be in [0, 1]")
+        if self.p_within_ttc_s is not None and not self.p_within_ttc_s > 0:
+            raise ValueError("GateConfig.p_within_ttc_s must be > 0 or None")
         if self.min_on_ticks < 1 or self.release_ticks < 1:
             raise ValueError("GateConfig: min_on_ticks and release_ticks must be >= 1")
 
@@ -81,7 +89,8 @@ class Gate:
             # prediction alone: the held input must run into trouble too.
             p = min(p, risk.p_collision_hold)
         ttc = risk.min_ttc_s if not math.isnan(risk.min_ttc_s) else 0.0
-        high = p >= c.p_on or ttc <= c.ttc_on_s
+        soon = c.p_within_ttc_s is None or ttc <= c.p_within_ttc_s
+        high = (p >= c.p_on and soon) or ttc <= c.ttc_on_s
         low = p <= c.p_off and ttc > c.ttc_off_s
         confident = risk.prediction_valid and risk.confidence >= c.min_confidence
         self._low_ticks = self._low_ticks + 1 if low else 0
