@@ -15,7 +15,7 @@ from testbed.cli import main
 from testbed.errors import InputError
 from testbed.logs import channel_counts, read_log
 from testbed.loop.assist import copilot_config
-from testbed.scenario import AssistanceConfig, load_scenario
+from testbed.scenario import AssistanceConfig, Mode, load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 SIGNALISED = REPO / "scenarios" / "library" / "four_way_signalised.yaml"
@@ -158,3 +158,23 @@ def test_readme_assistance_example_is_valid() -> None:
     sc = scenario_from_mapping(raw, "README.md")
     assert sc.assistance.p_on == 0.9
     assert sc.assistance.mpc_deadline_s is None
+
+
+@pytest.mark.slow
+def test_a_trained_model_file_predicts_for_the_copilot(tmp_path: Path) -> None:
+    """The predictor is pluggable: with a model file the co-pilot runs the
+    TrajectoryModel (here an untrained one) and the summary says so."""
+    from testbed.loop.episode import run_episode
+    from testbed.loop.setup import prepare
+    from testbed.predict.model import TrajectoryModel
+
+    model = tmp_path / "m.pt"
+    TrajectoryModel().save(model)
+    raw = yaml.safe_load(_distracted(tmp_path).read_text())
+    raw["duration_s"] = 4.0
+    path = tmp_path / "short.yaml"
+    path.write_text(yaml.safe_dump(raw))
+    setup = prepare(path, seed=1, mode=Mode.ASSISTED, model=model)
+    s = run_episode(setup).summary
+    assert str(s["predictor"]).startswith("model:m.pt:")
+    assert s["ticks"] == 40
