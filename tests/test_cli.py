@@ -203,18 +203,6 @@ def test_negative_seed(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> No
 
 
 @pytest.mark.usefixtures("in_process")
-@pytest.mark.parametrize(("flag", "value"), [("--mode", "assisted")])
-def test_mode_or_backend_not_available_yet(tmp_path: Path, capsys: pytest.CaptureFixture[str],
-                                           flag: str, value: str) -> None:
-    out = tmp_path / "out"
-    rc, _, err = run_main(capsys, ["run", str(LIBRARY_SCENARIO), flag, value, "--out",
-                                   str(out)])
-    assert rc == 2
-    assert_one_error(err, str(LIBRARY_SCENARIO), flag.removeprefix("--"), "not available")
-    assert_nothing_written(out)
-
-
-@pytest.mark.usefixtures("in_process")
 def test_backend_highway_refuses_what_it_cannot_express(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "out"
@@ -230,20 +218,23 @@ def test_backend_highway_refuses_what_it_cannot_express(
 @pytest.mark.usefixtures("in_process")
 def test_mode_from_scenario_file_applies_without_flag(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    path = write(tmp_path, BASE + "assistance: {mode: assisted}\n")
+    # assisted from the file: its model file is checked (only assisted mode reads it)
+    path = write(tmp_path, BASE + "assistance: {mode: assisted, model: missing.pt}\n")
     out = tmp_path / "out"
     rc, _, err = run_main(capsys, ["run", str(path), "--out", str(out)])
     assert rc == 2
-    assert_one_error(err, str(path), "mode", "not available")
+    assert_one_error(err, str(path), "assistance.model", "not found")
     assert_nothing_written(out)
 
 
 @pytest.mark.usefixtures("in_process")
 def test_mode_message_shows_the_plain_value(tmp_path: Path,
                                             capsys: pytest.CaptureFixture[str]) -> None:
-    _, _, err = run_main(capsys, ["run", str(LIBRARY_SCENARIO), "--mode", "assisted",
-                                  "--out", str(tmp_path / "out")])
+    rc, _, err = run_main(capsys, ["run", str(LIBRARY_SCENARIO), "--paired", "--mode",
+                                   "assisted", "--out", str(tmp_path / "out")])
+    assert rc == 2
     assert "<Mode." not in err
+    assert "--mode assisted" in err
 
 
 @pytest.mark.usefixtures("in_process")
@@ -362,7 +353,8 @@ def test_unknown_flow_approach_exit_2(tmp_path: Path, cache_dir: Path) -> None:
 
 def check_outputs(out: Path, seed: int) -> dict[str, object]:
     assert sorted(p.name for p in out.iterdir()) == ["episode.mcap", "summary.json",
-                                                     "trace.csv", "trajectory.png"]
+                                                     "timing.json", "trace.csv",
+                                                     "trajectory.png"]
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary) >= SUMMARY_KEYS
     assert summary["seed"] == seed
