@@ -49,7 +49,7 @@ class GateConfig:
     min_on_ticks: int = 5
     release_ticks: int = 3
     require_hold: bool = True
-    p_within_ttc_s: float | None = 1.5
+    p_within_ttc_s: float | None = 2.0
 
     def __post_init__(self) -> None:
         if not (0.0 <= self.p_off < self.p_on <= 1.0):
