@@ -132,3 +132,12 @@ def test_compiled_model_matches_eager(model: TrajectoryModel) -> None:
     b = fast.compile().predict(frame(), torch.Generator().manual_seed(2))
     np.testing.assert_allclose(a.mean_xy, b.mean_xy, atol=1e-5)
     np.testing.assert_allclose(a.error_m, b.error_m, atol=1e-5)
+
+
+def test_reseed_makes_samples_repeatable(model: TrajectoryModel) -> None:
+    a = [model.reseed(4).predict(frame()).samples_xy for _ in range(1)]
+    a += [model.predict(frame()).samples_xy]
+    b = [model.reseed(4).predict(frame()).samples_xy, model.predict(frame()).samples_xy]
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x, y)
+    assert not np.array_equal(a[0], a[1])  # the stream moves on within an episode

@@ -24,11 +24,8 @@ from testbed.scenario import AssistanceConfig, Mode
 
 
 class ModelPredictor:
-    """The trained predictor behind the co-pilot's ``predict(world, frame)``.
-
-    Its samples come off the default torch generator (not seeded per episode: an
-    open point of ``TrajectoryModel.predict``).
-    """
+    """The trained predictor behind the co-pilot's ``predict(world, frame)``; its
+    trajectory samples are seeded by the episode's seed (see ``make_copilot``)."""
 
     def __init__(self, model: Any) -> None:
         self.model = model
@@ -80,7 +77,8 @@ def make_copilot(setup: EpisodeSetup) -> CoPilot:
                                 predictor=OdometryPredictor(), predictor_label="odometry-ctrv")
     from testbed.predict.model import TrajectoryModel
 
-    model = TrajectoryModel.load(path)  # InputError naming the file when it is bad
+    # InputError naming the file when it is bad; traced for batch-1 speed, seeded per episode
+    model = TrajectoryModel.load(path).compile().reseed(setup.seed)
     digest = hashlib.sha256(path.read_bytes()).hexdigest()[:12]
     return ParallelAutonomy(config=cfg, corridor=Corridor.from_route(setup.route),
                             predictor=ModelPredictor(model),

@@ -176,6 +176,7 @@ class TrajectoryModel:
         self.meta: dict[str, Any] = dict(meta or {})
         self._horizons = torch.as_tensor(self.spec.horizons_s)
         self._traced: Any = None
+        self._generator = torch.Generator().manual_seed(0)
         self._future_matrix = torch.as_tensor(
             self.spec.future_basis.matrix(self.spec.horizons_s))  # [H, degree + 1]
 
@@ -249,6 +250,12 @@ class TrajectoryModel:
         self._traced = None
         return self
 
+    def reseed(self, seed: int) -> TrajectoryModel:
+        """Seed the generator of the trajectory samples (call once per episode): the same
+        seed and frames give the same predictions."""
+        self._generator.manual_seed(int(seed))
+        return self
+
     def compile(self) -> TrajectoryModel:
         """Trace and freeze both networks for batch-1 online use (about 10x faster than
         eager at batch 1: the cost there is Python overhead, not arithmetic)."""
@@ -291,7 +298,8 @@ class TrajectoryModel:
         errors = np.maximum(coeffs @ np.stack([np.ones_like(self.spec.horizons_s),
                                                self.spec.horizons_s,
                                                self.spec.horizons_s ** 2]), 0.0)  # [E, H]
-        samples = self._samples(raw_w, means, log_std, generator)  # [S, H, 2]
+        samples = self._samples(raw_w, means, log_std,
+                                generator or self._generator)  # [S, H, 2]
         return Prediction(frame.time_s, self.spec.horizons_s, EXPERTS,
                           np.stack([var_xy, odo_xy]), samples, errors,
                           choice.expert_index, choice.uncertain)
