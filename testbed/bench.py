@@ -219,10 +219,9 @@ def _time_predictor(args: tuple[list[Any], Any, str | None]) -> dict[str, Any]:
     import time
 
     import cv2
-    import torch
 
     from testbed.datatypes import DriverInput
-    from testbed.predict.model import ModelSpec, TrajectoryModel
+    from testbed.predict.model import ModelSpec, TrajectoryModel, use_threads
     from testbed.sensors.camera import CameraConfig
     from testbed.sensors.suite import SensorSuite
 
@@ -230,17 +229,16 @@ def _time_predictor(args: tuple[list[Any], Any, str | None]) -> dict[str, Any]:
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     cv2.setNumThreads(1)
-    torch.set_num_threads(1)
+    use_threads(1)
     suite = SensorSuite(np.random.default_rng(0), camera=CameraConfig(), geometry=geometry)
     driver = DriverInput(0.0, 0.2, 0.0)
     frames = [suite.measure(s, driver) for s in states]
     model = (TrajectoryModel.load(Path(model_path)) if model_path
-             else TrajectoryModel(ModelSpec()).eval()).compile()
-    gen = torch.Generator().manual_seed(0)
+             else TrajectoryModel(ModelSpec()).eval()).compile().reseed(0)
     ms = []
     for f in frames:
         t0 = time.perf_counter()
-        model.predict(f, gen)
+        model.predict(f)
         ms.append(1e3 * (time.perf_counter() - t0))
     arr = np.array(ms[10:])
     return {"mean_ms": float(arr.mean()), "p50_ms": float(np.percentile(arr, 50)),

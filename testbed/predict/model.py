@@ -128,6 +128,11 @@ class ModelSpec:
                       "network": NetworkConfig(**net)})
 
 
+def use_threads(n: int) -> None:
+    """Set torch's CPU threads (benchmarks pin everything to one core)."""
+    torch.set_num_threads(n)
+
+
 def resize_images(images: npt.NDArray[np.uint8], size: tuple[int, int]) -> npt.NDArray[np.uint8]:
     """[..., H, W, 3] uint8 camera images resized to (width, height) (area averaging)."""
     h, w = images.shape[-3:-1]
