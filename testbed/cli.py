@@ -172,7 +172,12 @@ def _cmd_train(args: argparse.Namespace) -> int:
     cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                       patience=args.patience, seed=args.seed, threads=args.threads,
                       samples_per_epoch=args.samples_per_epoch)
-    report = run_training(Path(args.data), Path(args.out), cfg=cfg, ablations=args.ablations)
+    if args.components < 1:
+        raise InputError("--components", "", "must be >= 1")
+    from testbed.predict.model import ModelSpec
+
+    report = run_training(Path(args.data), Path(args.out), cfg=cfg, ablations=args.ablations,
+                          spec=ModelSpec(components=args.components))
     print(json.dumps(report["train_s"]), f"-> {args.out}")
     return 0
 
@@ -264,6 +269,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--patience", type=int, default=6, help="early-stopping epochs")
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    tr.add_argument("--components", type=int, default=3, help="mixture components K")
     tr.add_argument("--samples-per-epoch", type=int, default=None,
                     help="samples drawn per epoch (default: the whole split)")
     tr.add_argument("--ablations", action="store_true",

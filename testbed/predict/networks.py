@@ -223,6 +223,10 @@ class VariationalPredictor(nn.Module):
         self.components = components
         self.future_dim = future_dim
         self.head = nn.Linear(self.backbone.out_features, components * (1 + 2 * future_dim))
+        # The head works in standardised coefficients: raw coefficients span metres to tens
+        # of metres, and unscaled, the NLL is cheaper to lower by widening the standard
+        # deviations of the large coefficients than by learning their means.
+        self.norm_target = Normaliser(future_dim)
 
     def forward(self, inputs: PredictorInputs) -> tuple[torch.Tensor, torch.Tensor,
                                                         torch.Tensor]:
@@ -230,8 +234,9 @@ class VariationalPredictor(nn.Module):
         out = self.head(self.backbone(inputs))  # [B, K (1 + 2 D)]
         k, d = self.components, self.future_dim
         raw_weights = out[:, :k]  # [B, K]
-        means = out[:, k:k + k * d].reshape(-1, k, d)  # [B, K, D]
-        log_std = out[:, k + k * d:].reshape(-1, k, d)  # [B, K, D]
+        scale, shift = self.norm_target.std, self.norm_target.mean  # [D], fitted on targets
+        means = out[:, k:k + k * d].reshape(-1, k, d) * scale + shift  # [B, K, D]
+        log_std = out[:, k + k * d:].reshape(-1, k, d) + torch.log(scale)  # [B, K, D]
         return raw_weights, means, log_std
 
     def distribution(self, inputs: PredictorInputs) -> td.MixtureSameFamily:

@@ -164,6 +164,7 @@ def _fit_normalisers(model: TrajectoryModel, data: Prepared) -> None:
         bb.norm_past.fit(data.past)
         bb.norm_can.fit(finite_rows(data.can))
         bb.norm_imu.fit(finite_rows(data.imu))
+    model.predictor.norm_target.fit(data.target)
 
 
 Loss = Callable[[TrajectoryModel, PredictorInputs, torch.Tensor, torch.Tensor], torch.Tensor]
