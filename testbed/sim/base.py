@@ -8,6 +8,7 @@ from types import TracebackType
 import numpy as np
 
 from testbed.datatypes import AppliedControl, EgoState, WorldState
+from testbed.errors import SimulationError
 from testbed.registry import Registry
 from testbed.scenario import Scenario
 from testbed.sim.dynamics import DEFAULT_VEHICLE, VehicleParams
@@ -38,6 +39,7 @@ class World(abc.ABC):
         self.vehicle = vehicle
         self._rng = rng
         self._dt = scenario.step_s
+        self._ego: EgoState | None = None  # set by reset()
 
     @abc.abstractmethod
     def reset(self) -> WorldState:
@@ -52,9 +54,11 @@ class World(abc.ABC):
         """Release the simulator; safe to call twice."""
 
     @property
-    @abc.abstractmethod
     def ego(self) -> EgoState:
-        """The ego's current state."""
+        """The ego's current state. Raises SimulationError before ``reset()``."""
+        if self._ego is None:
+            raise SimulationError("the world has not been reset")
+        return self._ego
 
     @property
     @abc.abstractmethod

@@ -211,7 +211,6 @@ class HighwayWorld(World):
                              for lane in network.junction_lanes()}
         self._env: Any = None
         self._ego_vehicle: _EgoVehicle | None = None
-        self._ego: EgoState | None = None
         self._time = 0.0
         self._next_id = 0
         self.warmup_s = 0.0
@@ -219,12 +218,6 @@ class HighwayWorld(World):
         #: set when highway-env flags the ego as crashed (the loop checks boxes itself)
         self.highway_ego_crashed = False
         self.timing = {"highway_step": 0.0, "highway_read": 0.0}
-
-    @property
-    def ego(self) -> EgoState:
-        if self._ego is None:
-            raise SimulationError("the world has not been reset")
-        return self._ego
 
     @property
     def geometry(self) -> MapGeometry:

@@ -72,7 +72,6 @@ class SumoWorld(World):
         # Validated now, so a bad flow fails before anything runs.
         self._flows = background_flows(scenario, network, net)
         self._tmp: tempfile.TemporaryDirectory[str] | None = None
-        self._ego: EgoState | None = None
         self._time = 0.0
         self._types: dict[str, tuple[float, float, str]] = {}
         self._tls: tuple[str, ...] = ()
@@ -83,12 +82,6 @@ class SumoWorld(World):
         self.sumo_collisions: list[str] = []
         #: wall seconds spent in SUMO's step and in reading its state (benchmarks)
         self.timing = {"sumo_step": 0.0, "sumo_read": 0.0}
-
-    @property
-    def ego(self) -> EgoState:
-        if self._ego is None:
-            raise SimulationError("the world has not been reset")
-        return self._ego
 
     @property
     def geometry(self) -> MapGeometry:
