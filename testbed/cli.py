@@ -185,8 +185,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from testbed.predict.pipeline import run_evaluation
 
-    s = run_evaluation(Path(args.model), Path(args.data), Path(args.out))
-    print(f"{s['test_samples']} test samples: L2@3s variational {s['variational_l2_3s_m']:.2f}"
+    s = run_evaluation(Path(args.model), Path(args.data), Path(args.out), split=args.split)
+    print(f"{s['test_samples']} {args.split} samples: L2@3s variational {s['variational_l2_3s_m']:.2f}"
           f" m, odometry {s['odometry_l2_3s_m']:.2f} m, mixture {s['mixture_l2_3s_m']:.2f} m,"
           f" oracle {s['oracle_l2_3s_m']:.2f} m -> {args.out}/evaluation.md")
     return 0
@@ -275,10 +275,13 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--ablations", action="store_true",
                     help="also train one variant per removed input (Table I)")
     tr.set_defaults(func=_cmd_train)
-    ev = sub.add_parser("evaluate", help="the paper's evaluation on the test split")
+    ev = sub.add_parser("evaluate", help="the paper's evaluation on a held-out split")
     ev.add_argument("--model", required=True, help="model file")
     ev.add_argument("--data", required=True, help="dataset directory")
     ev.add_argument("--out", required=True, help="output directory")
+    ev.add_argument("--split", choices=("val", "test"), default="test",
+                    help="held-out split to evaluate on: val for model choices, test for "
+                         "the reported figures (default)")
     ev.set_defaults(func=_cmd_evaluate)
     return p
 

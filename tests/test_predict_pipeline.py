@@ -59,6 +59,13 @@ def test_train_then_evaluate(dataset: Path, tmp_path: Path) -> None:
         assert (out / name).stat().st_size > 0, name
     # the odometry expert is exact on these constant-turn-rate drives
     assert s["odometry_l2_3s_m"] < 0.05
+    assert s["split"] == "test"
+    assert main(["evaluate", "--model", str(model), "--data", str(dataset),
+                 "--out", str(tmp_path / "val"), "--split", "val"]) == 0
+    v = json.loads((tmp_path / "val" / "summary.json").read_text())
+    assert v["split"] == "val" and set(v) >= SUMMARY_KEYS
+    assert (tmp_path / "val" / "evaluation.md").read_text().startswith(
+        "# Predictor evaluation\n\nValidation split")
 
 
 def test_cli_errors_name_the_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -71,3 +78,7 @@ def test_cli_errors_name_the_file(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert "bad.pt" in capsys.readouterr().err
     assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "m.pt"),
                  "--epochs", "0"]) == 2
+    with pytest.raises(SystemExit) as exc:  # argparse rejects an unknown split
+        main(["evaluate", "--model", str(bad), "--data", str(tmp_path),
+              "--out", str(tmp_path / "e"), "--split", "train"])
+    assert exc.value.code == 2

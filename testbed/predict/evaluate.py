@@ -158,7 +158,8 @@ def markdown(summary: dict[str, Any]) -> str:
     """The evaluation as a readable page."""
     s = summary
     lines = ["# Predictor evaluation", "",
-             f"Test split: {s['test_samples']} samples from {s['test_episodes']} episodes "
+             f"{'Validation' if s.get('split') == 'val' else 'Test'} split: "
+             f"{s['test_samples']} samples from {s['test_episodes']} episodes "
              f"(held out by episode). Model: `{s['model']}`.", "",
              "## Experts, mixture, oracle (mean L2 at 3 s)", "",
              "| predictor | L2@3s [m] |", "|---|---|"]

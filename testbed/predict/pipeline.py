@@ -139,19 +139,32 @@ def run_training(data_dir: Path, model_path: Path, *, spec: ModelSpec | None = N
     return report
 
 
-def run_evaluation(model_path: Path, data_dir: Path, out: Path) -> dict[str, Any]:
-    """The paper's figures for a model on the dataset's test split, written to ``out``."""
+EVAL_SPLITS = ("val", "test")
+
+
+def run_evaluation(model_path: Path, data_dir: Path, out: Path, split: str = "test"
+                   ) -> dict[str, Any]:
+    """The paper's figures for a model on one held-out split, written to ``out``.
+
+    ``split`` is ``"test"`` (the reported figures) or ``"val"`` (the validation split that
+    also stops training early: model choices are made there, never on test). The summary
+    keys keep their ``test_`` names either way and ``split`` says which split it was.
+    """
+    if split not in EVAL_SPLITS:
+        raise InputError("--split", "", f"must be one of {', '.join(EVAL_SPLITS)}, got "
+                                        f"{split!r}")
     model = TrajectoryModel.load(model_path)
     ds = _open(data_dir)
-    test = ds.split("test", SPLIT_FRACTIONS)
+    test = ds.split(split, SPLIT_FRACTIONS)
     if len(test) == 0:
-        raise InputError(str(data_dir), "", "the test split is empty")
+        raise InputError(str(data_dir), "", f"the {split} split is empty")
     arrays, labels = load_arrays(ds, test, model.spec)
     data = prepare_split(model.spec, arrays)
     errors = expert_results(model, data)
     full = variant_row(model, data, errors, None)
     summary: dict[str, Any] = {
-        "model": str(model_path), "data": str(data_dir), "test_samples": int(len(test)),
+        "model": str(model_path), "data": str(data_dir), "split": split,
+        "test_samples": int(len(test)),
         "test_episodes": len(set(arrays.episode.tolist())),
         **headline(errors, model.spec.threshold_m)}
     summary["ablation"] = {"full": full}
