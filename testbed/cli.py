@@ -186,8 +186,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from testbed.predict.pipeline import run_evaluation
 
     s = run_evaluation(Path(args.model), Path(args.data), Path(args.out), split=args.split)
-    print(f"{s['test_samples']} {args.split} samples: L2@3s variational {s['variational_l2_3s_m']:.2f}"
-          f" m, odometry {s['odometry_l2_3s_m']:.2f} m, mixture {s['mixture_l2_3s_m']:.2f} m,"
+    print(f"{s['test_samples']} {args.split} samples: L2@3s variational "
+          f"{s['variational_l2_3s_m']:.2f} m, odometry {s['odometry_l2_3s_m']:.2f} m,"
+          f" mixture {s['mixture_l2_3s_m']:.2f} m,"
           f" oracle {s['oracle_l2_3s_m']:.2f} m -> {args.out}/evaluation.md")
     return 0
 

@@ -63,7 +63,8 @@ def test_train_then_evaluate(dataset: Path, tmp_path: Path) -> None:
     assert main(["evaluate", "--model", str(model), "--data", str(dataset),
                  "--out", str(tmp_path / "val"), "--split", "val"]) == 0
     v = json.loads((tmp_path / "val" / "summary.json").read_text())
-    assert v["split"] == "val" and set(v) >= SUMMARY_KEYS
+    assert v["split"] == "val"
+    assert set(v) >= SUMMARY_KEYS
     assert (tmp_path / "val" / "evaluation.md").read_text().startswith(
         "# Predictor evaluation\n\nValidation split")
 
