@@ -114,6 +114,47 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_battery(args: argparse.Namespace) -> int:
+    from testbed.battery.runner import print_summary, run_battery
+
+    if not Path(args.battery).is_file():
+        raise InputError(args.battery, "", "battery file not found")
+    result = run_battery(args.battery, args.out, workers=args.workers,
+                         executor=args.executor, address=args.address, resume=args.resume,
+                         model=args.model, only=tuple(args.only or ()),
+                         report=not args.no_report)
+    print_summary(result)
+    return 0
+
+
+def _cmd_regress(args: argparse.Namespace) -> int:
+    from testbed.battery.regress import (
+        compare,
+        current_of,
+        load_baseline,
+        table,
+        write_baseline,
+    )
+
+    out, baseline = Path(args.dir), Path(args.baseline)
+    if not out.is_dir():
+        raise InputError(args.dir, "", "battery folder not found")
+    if args.update:
+        write_baseline(out, baseline)
+        print(f"baseline written: {baseline}")
+        return 0
+    mode, checks = compare(load_baseline(baseline), current_of(out), mode=args.mode,
+                           alpha=args.alpha)
+    bad = [c for c in checks if c.regressed]
+    print(table(checks, only_regressed=not args.verbose and bool(bad)) if bad or args.verbose
+          else f"{len(checks)} checks ({mode} mode): no regression against {baseline}")
+    if bad:
+        print(f"\n{len(bad)} of {len(checks)} checks regressed ({mode} mode) against "
+              f"{baseline}")
+        return 1
+    return 0
+
+
 def _cmd_renders(args: argparse.Namespace) -> int:
     from testbed.sensors.contact_sheet import make_contact_sheets
 
@@ -193,6 +234,13 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_report(args: argparse.Namespace) -> int:
+    from testbed.battery.report import write_report
+
+    print(f"report: {write_report(Path(args.dir))}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="testbed", description=__doc__.splitlines()[0] if __doc__ else None)
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -247,6 +295,38 @@ def build_parser() -> argparse.ArgumentParser:
     renders.add_argument("--out", required=True, help="output directory")
     renders.add_argument("--seed", type=int, default=0)
     renders.set_defaults(func=_cmd_renders)
+    bat = sub.add_parser("battery", help="run a scenario battery (paired by default): "
+                                         "episodes.parquet, kpis.json, report.html")
+    bat.add_argument("battery", help="battery YAML file")
+    bat.add_argument("--out", required=True, help="output directory")
+    bat.add_argument("--workers", type=int, default=1, help="episodes run at once")
+    bat.add_argument("--executor", choices=("local", "ray"), default="local",
+                     help="local processes (default) or a Ray cluster")
+    bat.add_argument("--address", default=None,
+                     help="Ray cluster address (--executor ray; default: a local "
+                          "instance on loopback)")
+    bat.add_argument("--resume", action="store_true",
+                     help="continue a battery that was interrupted in --out")
+    bat.add_argument("--model", default=None,
+                     help="predictor model of the assisted episodes (default: the "
+                          "battery's model key)")
+    bat.add_argument("--only", nargs="+", default=None, metavar="KEY",
+                     help="run only these units (JOBID-MODE, as in episodes.parquet)")
+    bat.add_argument("--no-report", action="store_true", help="skip report.html")
+    bat.set_defaults(func=_cmd_battery)
+    reg = sub.add_parser("regress", help="compare a battery's KPIs with a baseline; exit "
+                                         "1 on a regression")
+    reg.add_argument("dir", help="battery output folder (testbed battery --out)")
+    reg.add_argument("--baseline", required=True, help="baseline JSON file")
+    reg.add_argument("--update", action="store_true",
+                     help="rewrite the baseline from DIR instead of comparing")
+    reg.add_argument("--mode", choices=("auto", "exact", "stat"), default="auto",
+                     help="exact: counts must be equal (same code, model, battery and "
+                          "seeds); stat: Fisher exact tests; auto (default): exact when "
+                          "the fingerprint is unchanged")
+    reg.add_argument("--alpha", type=float, default=0.05, help="test level (stat mode)")
+    reg.add_argument("--verbose", action="store_true", help="print every check")
+    reg.set_defaults(func=_cmd_regress)
     ds = sub.add_parser("dataset", help="predictor training samples from logs or a battery")
     ds.add_argument("source", help="a directory of episode logs, one .mcap, or a battery "
                                    ".yaml (its episodes are run first, driver-only)")
@@ -284,6 +364,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="held-out split to evaluate on: val for model choices, test for "
                          "the reported figures (default)")
     ev.set_defaults(func=_cmd_evaluate)
+    rep = sub.add_parser("report", help="(re)write a battery's self-contained HTML report "
+                                        "DIR/report.html")
+    rep.add_argument("dir", help="battery output folder (testbed battery ... --out DIR)")
+    rep.set_defaults(func=_cmd_report)
     return p
 
 

@@ -157,6 +157,11 @@ class Battery:
         sweeps: the sweeps, expanded in order.
         seeds: episode seeds for every sweep point: a count (seeds 0..n-1) or a list.
         paired: run each job in both modes (driver-only and assisted) with the same seed.
+        model: the predictor model file of the assisted episodes, relative to the battery
+            file (none: each scenario's ``assistance.model``, else the odometry stand-in);
+            ``testbed battery --model`` overrides it.
+        timeout_s: wall-clock limit of one episode; one that runs longer is killed and
+            reported as failed.
         source: the file this battery was loaded from (not a YAML key).
     """
 
@@ -166,12 +171,23 @@ class Battery:
     description: str = ""
     seeds: int | tuple[int, ...] = 1
     paired: bool = True
+    model: str | None = None
+    timeout_s: float = 600.0
     source: str = ""
 
     def __post_init__(self) -> None:
         if not self.sweeps:
             raise ValueError("sweeps: give at least one sweep")
         _check_seeds(self.seeds)
+        if not (math.isfinite(self.timeout_s) and self.timeout_s > 0):
+            raise ValueError(f"timeout_s: must be > 0, got {self.timeout_s}")
+
+    def model_path(self) -> Path | None:
+        """The battery's model file, resolved against the battery file's folder."""
+        if self.model is None:
+            return None
+        root = Path(self.source).parent if self.source else Path.cwd()
+        return (root / self.model).resolve()
 
     @property
     def modes(self) -> tuple[Mode, ...]:

@@ -30,6 +30,7 @@ from testbed.control.gate import DEFAULT_GATE, Gate, GateConfig
 from testbed.control.motion import ConstantVelocity, OdometryPredictor, UserMotion
 from testbed.control.mpc import DEFAULT_MPC, QP_PIQP, Mpc, MpcConfig, SolverConfig
 from testbed.control.risk import DEFAULT_RISK, RiskConfig, RiskMonitor
+from testbed.control.scoring import PredictionScorer
 from testbed.datatypes import (
     AppliedControl,
     Decision,
@@ -116,6 +117,7 @@ class ParallelAutonomy(CoPilot):
     _plan: FloatArray | None = field(default=None, init=False)
     _plan_age: int = field(default=0, init=False)
     _driver: AppliedControl | None = field(default=None, init=False)
+    scorer: PredictionScorer = field(default_factory=PredictionScorer, init=False)
 
     def __post_init__(self) -> None:
         self.monitor = RiskMonitor(self.config.risk, self.motion, self.vehicle)
@@ -130,6 +132,7 @@ class ParallelAutonomy(CoPilot):
         self.interventions.clear()
         self._frame, self._prev, self._plan, self._plan_age = None, None, None, 0
         self._driver = None
+        self.scorer.reset()
 
     def observe(self, frame: SensorFrame) -> None:
         """This tick's sensor frame, for the predictor (call before ``correct``)."""
@@ -143,6 +146,8 @@ class ParallelAutonomy(CoPilot):
             prediction = None
         self._frame = None
         self._driver = control
+        ego = world.ego
+        self.scorer.add(world.time_s, ego.x_m, ego.y_m, ego.heading_rad, prediction)
         risk = self.monitor.assess(world, prediction, control)
         decision = self.gate.decide(risk)
         self.decisions.append(decision)
@@ -205,8 +210,9 @@ class ParallelAutonomy(CoPilot):
         interventions (onsets of INTERVENE), intervention_s, intervention_magnitude (the
         integral of the per-tick magnitude over time), warnings (onsets of WARN), predictor
         (``predictor_label``),
-        first_intervention_s, first_warning_s (tick times, None when none), and mpc
-        {solves, iterations, failures, fallbacks, shifted, soft}.
+        first_intervention_s, first_warning_s (tick times, None when none), mpc
+        {solves, iterations, failures, fallbacks, shifted, soft}, and prediction_errors
+        (``{expert or "mixture": {ade_m, fde_m, n}}``, see ``testbed.control.scoring``).
         """
         actions = [d.action for d in self.decisions]
         onsets = {a: sum(1 for i, x in enumerate(actions)
@@ -229,6 +235,7 @@ class ParallelAutonomy(CoPilot):
                     "failures": by[MpcStatus.SHIFTED] + by[MpcStatus.FALLBACK],
                     "fallbacks": by[MpcStatus.FALLBACK], "shifted": by[MpcStatus.SHIFTED],
                     "soft": by[MpcStatus.SOFT]},
+            "prediction_errors": self.scorer.errors(),
         }
 
     def timing(self) -> dict[str, object]:
@@ -237,8 +244,8 @@ class ParallelAutonomy(CoPilot):
         ms = np.array([iv.solve_s * 1e3 for iv in self.interventions])
         if len(ms) == 0:
             return {"mpc": {"solves": 0, "p50_ms": None, "p99_ms": None, "max_ms": None,
-                            "mean_ms": None}}
-        return {"mpc": {"solves": len(ms),
+                            "mean_ms": None, "solve_ms": []}}
+        return {"mpc": {"solves": len(ms), "solve_ms": [round(float(v), 3) for v in ms],
                         "p50_ms": round(float(np.percentile(ms, 50)), 3),
                         "p99_ms": round(float(np.percentile(ms, 99)), 3),
                         "max_ms": round(float(ms.max()), 3),

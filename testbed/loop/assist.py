@@ -75,8 +75,11 @@ def make_copilot(setup: EpisodeSetup) -> CoPilot:
     if path is None:
         return ParallelAutonomy(config=cfg, corridor=Corridor.from_route(setup.route),
                                 predictor=OdometryPredictor(), predictor_label="odometry-ctrv")
-    from testbed.predict.model import TrajectoryModel
+    from testbed.predict.model import TrajectoryModel, use_threads
 
+    # One intra-op thread: batch-1 inference gains nothing from more, and battery workers
+    # run one episode per core (two threads each would fight over the cores).
+    use_threads(1)
     # InputError naming the file when it is bad; traced for batch-1 speed, seeded per episode
     model = TrajectoryModel.load(path).compile().reseed(setup.seed)
     digest = hashlib.sha256(path.read_bytes()).hexdigest()[:12]

@@ -1,0 +1,254 @@
+"""Run a battery's episodes: one unit (job x mode) per worker process.
+
+A *unit* is one episode of a battery: an :class:`~testbed.battery.spec.EpisodeJob` in one
+mode. :func:`run_unit` runs it in the calling process, writes its files into the unit's
+folder and returns its row (a flat JSON-able dict; the columns of ``episodes.parquet``);
+it never raises for a failed episode, the row says ``failed`` and why.
+
+Executors take units and yield ``(unit, row)`` in order of completion:
+
+- :class:`LocalExecutor` (default; nothing to install or start): a fresh process per
+  unit, at most ``workers`` at a time. libsumo runs one simulation per process and can
+  kill its process (a malformed network: SIGSEGV), so a worker that dies is reported as a
+  failed unit with its exit signal and the tail of its stderr, and one that runs past
+  ``timeout_s`` is killed and reported as timed out; the battery goes on either way.
+- ``testbed.battery.ray_executor.RayExecutor``: the same on a Ray cluster.
+"""
+
+from __future__ import annotations
+
+import faulthandler
+import multiprocessing as mp
+import os
+import signal
+import sys
+import tempfile
+import time
+import traceback
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from multiprocessing.connection import Connection, wait
+from pathlib import Path
+from typing import Any, Protocol
+
+from testbed.battery.spec import EpisodeJob
+from testbed.scenario import Backend, Mode
+
+#: Default wall-clock limit of one episode, seconds (a 120 s episode takes about 15 s).
+DEFAULT_TIMEOUT_S = 600.0
+
+
+@dataclass(frozen=True, slots=True)
+class Unit:
+    """One episode of a battery.
+
+    Attributes:
+        job: the battery job (scenario with overrides applied, seed, class name).
+        mode: driver-only or assisted.
+        out_dir: the unit's folder (absolute): summary.json, timing.json, trace.csv,
+            trajectory.png, episode.mcap.
+        model: predictor model file for the assisted mode (None: odometry stand-in).
+        timeout_s: wall-clock limit of the episode.
+        rerun: the ``testbed run`` command line that reproduces this episode alone.
+    """
+
+    job: EpisodeJob
+    mode: Mode
+    out_dir: str
+    model: str | None = None
+    timeout_s: float = DEFAULT_TIMEOUT_S
+    rerun: str = ""
+
+    @property
+    def key(self) -> str:
+        """``<job id>-<mode>``: the unit's folder name and row key."""
+        return f"{self.job.id}-{self.mode}"
+
+
+def base_row(unit: Unit) -> dict[str, Any]:
+    """The columns every row has, failed or not (from the job alone)."""
+    job, sc = unit.job, unit.job.scenario
+    intersection = sc.network.library or Path(sc.network.file or "net").name
+    manoeuvre = str(sc.ego.manoeuvre) if sc.ego.manoeuvre is not None else f"to_{sc.ego.exit}"
+    scenario_class = f"{intersection}/{manoeuvre}"
+    if sc.backend != Backend.SUMO:
+        scenario_class += f"@{sc.backend}"
+    return {
+        "key": unit.key, "job_id": job.id, "mode": str(unit.mode),
+        "scenario_class": scenario_class, "class_name": job.class_name, "sweep": job.sweep,
+        "base": job.base, "overrides": dict(job.overrides), "seed": job.seed,
+        "scenario": sc.name, "backend": str(sc.backend), "intersection": intersection,
+        "manoeuvre": manoeuvre, "driver_profile": sc.driver.profile,
+        "weather": str(sc.weather.condition), "faults": len(sc.faults),
+        "out_dir": unit.out_dir, "rerun": unit.rerun,
+    }
+
+
+def failed_row(unit: Unit, cause: str, detail: str = "") -> dict[str, Any]:
+    """The row of a unit that did not finish (exception, dead worker, timeout)."""
+    return {**base_row(unit), "failed": True, "error": cause, "error_detail": detail[-4000:]}
+
+
+def summary_row(unit: Unit, summary: dict[str, Any], timing: dict[str, Any],
+                wall_s: float) -> dict[str, Any]:
+    """The row of a finished unit: its summary's figures, flattened."""
+    mpc = summary.get("mpc") or {}
+    tmpc = timing.get("mpc") or {}
+    pred = summary.get("prediction_errors") or {}
+    row = {**base_row(unit), "failed": False, "error": None, "error_detail": None,
+           "outcome": summary["outcome"], "collision": bool(summary["collision"]),
+           "collision_with": summary.get("collision_with"),
+           "hazardous": bool(summary["hazardous"]), "min_ttc_s": summary["min_ttc_s"],
+           "duration_s": summary["duration_s"], "distance_m": summary["distance_m"],
+           "predictor": summary.get("predictor"),
+           "interventions": summary.get("interventions", 0),
+           "intervention_s": summary.get("intervention_s", 0.0),
+           "intervention_magnitude": summary.get("intervention_magnitude", 0.0),
+           "warnings": summary.get("warnings", 0),
+           "first_intervention_s": summary.get("first_intervention_s"),
+           "first_warning_s": summary.get("first_warning_s"),
+           "mpc_solves": mpc.get("solves", 0), "mpc_failures": mpc.get("failures", 0),
+           "mpc_fallbacks": mpc.get("fallbacks", 0), "mpc_soft": mpc.get("soft", 0),
+           "mpc_p50_ms": tmpc.get("p50_ms"), "mpc_p99_ms": tmpc.get("p99_ms"),
+           "mpc_solve_ms": tmpc.get("solve_ms", []),
+           "wall_s": round(wall_s, 3)}
+    for expert in ("variational", "odometry", "mixture"):
+        e = pred.get(expert) or {}
+        row[f"ade_{expert}_m"] = e.get("ade_m")
+        row[f"fde_{expert}_m"] = e.get("fde_m")
+    return row
+
+
+def run_unit(unit: Unit) -> dict[str, Any]:
+    """Run one unit in this process, write its files, return its row (never raises for a
+    failed episode: the row has ``failed`` True and ``error``)."""
+    import json
+
+    from testbed.loop.episode import run_episode
+    from testbed.loop.outputs import timing_record, write_outputs
+    from testbed.loop.setup import prepare
+
+    t0 = time.perf_counter()
+    try:
+        model = Path(unit.model) if unit.model and unit.mode is Mode.ASSISTED else None
+        setup = prepare(unit.job.scenario, seed=unit.job.seed, mode=unit.mode, model=model)
+        out = Path(unit.out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        result = run_episode(setup, log_path=out / "episode.mcap")
+        write_outputs(setup, result, out)
+        timing = timing_record(result)
+        json.dumps(result.summary)  # a row must be JSON (fail here, not at consolidation)
+        return summary_row(unit, result.summary, timing, time.perf_counter() - t0)
+    except Exception as exc:  # reported per unit; the battery goes on
+        return failed_row(unit, f"{type(exc).__name__}: {exc}", traceback.format_exc())
+
+
+class Executor(Protocol):
+    """Runs units; yields ``(unit, row)`` as each finishes (any order)."""
+
+    def run(self, units: Sequence[Unit]) -> Iterator[tuple[Unit, dict[str, Any]]]: ...
+
+
+def _child(unit: Unit, conn: Connection, stderr_path: str) -> None:
+    """Worker process body: stderr to a file (the parent reads its tail on a crash)."""
+    fd = os.open(stderr_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+    os.dup2(fd, 2)
+    sys.stderr = os.fdopen(2, "w", buffering=1, closefd=False)
+    # A fatal signal (libsumo's SIGSEGV) dumps the Python stack into that file too, so the
+    # failed row's detail says where it died.
+    faulthandler.enable(sys.stderr)
+    try:
+        row = run_unit(unit)
+    except BaseException as exc:  # anything that escapes run_unit
+        row = failed_row(unit, f"{type(exc).__name__}: {exc}", traceback.format_exc())
+    conn.send(row)
+    conn.close()
+
+
+def _tail(path: str, n: int = 2000) -> str:
+    try:
+        with open(path, "rb") as fh:
+            fh.seek(0, os.SEEK_END)
+            fh.seek(max(0, fh.tell() - n))
+            return fh.read().decode("utf-8", "replace")
+    except OSError:
+        return ""
+
+
+def _death_cause(exitcode: int | None) -> str:
+    if exitcode is not None and exitcode < 0:
+        try:
+            name = signal.Signals(-exitcode).name
+        except ValueError:
+            name = f"signal {-exitcode}"
+        return f"worker process died ({name})"
+    return f"worker process exited with code {exitcode} without a result"
+
+
+@dataclass
+class _Running:
+    unit: Unit
+    proc: Any
+    conn: Connection
+    stderr: str
+    started: float
+
+
+class LocalExecutor:
+    """A fresh process per unit, at most ``workers`` at a time (see the module doc)."""
+
+    def __init__(self, workers: int = 1) -> None:
+        if workers < 1:
+            raise ValueError(f"workers must be >= 1, got {workers}")
+        self.workers = workers
+        methods = mp.get_all_start_methods()
+        # fork: a worker starts in milliseconds with the parent's imports; the parent runs
+        # no simulation and holds no threads that matter (libsumo is never started here).
+        self._ctx: Any = mp.get_context("fork" if "fork" in methods else "spawn")
+
+    def run(self, units: Sequence[Unit]) -> Iterator[tuple[Unit, dict[str, Any]]]:
+        pending = list(reversed(units))
+        running: dict[Any, _Running] = {}
+        with tempfile.TemporaryDirectory(prefix="testbed-workers-") as tmp:
+            try:
+                while pending or running:
+                    while pending and len(running) < self.workers:
+                        unit = pending.pop()
+                        r_conn, w_conn = self._ctx.Pipe(duplex=False)
+                        err = os.path.join(tmp, f"{unit.key}.stderr")
+                        proc = self._ctx.Process(target=_child, args=(unit, w_conn, err),
+                                                 name=f"testbed-{unit.key}", daemon=True)
+                        proc.start()
+                        w_conn.close()
+                        running[r_conn] = _Running(unit, proc, r_conn, err, time.monotonic())
+                    yield from self._collect(running)
+            finally:
+                for r in running.values():  # interrupted: no orphan simulations
+                    r.proc.kill()
+                    r.proc.join()
+
+    def _collect(self, running: dict[Any, _Running]
+                 ) -> Iterator[tuple[Unit, dict[str, Any]]]:
+        now = time.monotonic()
+        deadline = min(r.started + r.unit.timeout_s for r in running.values())
+        ready = wait(list(running), timeout=max(0.0, min(1.0, deadline - now)))
+        for conn in ready:
+            r = running.pop(conn)
+            try:
+                row: dict[str, Any] = r.conn.recv()
+            except (EOFError, OSError):  # died before sending: crash
+                r.proc.join()
+                row = failed_row(r.unit, _death_cause(r.proc.exitcode), _tail(r.stderr))
+            r.conn.close()
+            r.proc.join()
+            yield r.unit, row
+        now = time.monotonic()
+        for conn, r in list(running.items()):
+            if now - r.started > r.unit.timeout_s:
+                r.proc.kill()
+                r.proc.join()
+                conn.close()
+                del running[conn]
+                yield r.unit, failed_row(
+                    r.unit, f"timed out after {r.unit.timeout_s:g} s (worker killed)",
+                    _tail(r.stderr))

@@ -1,0 +1,337 @@
+"""``testbed battery``: run every episode of a battery file, resumably, and consolidate.
+
+Output folder ``DIR``:
+
+- ``battery.json``: what is being run (battery file and its hash, model and its hash,
+  the units in order, the command); written first. ``--resume`` continues only the same
+  battery (same file content, same model).
+- ``episodes/<job id>-<mode>/``: each episode's files as ``testbed run`` writes them
+  (summary.json, timing.json, trace.csv, trajectory.png, episode.mcap) and ``row.json``,
+  its row, written atomically last: a unit is done exactly when its row.json exists.
+  A resumed battery keeps every done unit and redoes the others (at most the ones that
+  were in flight when it was killed), after clearing their half-written folders.
+- ``episodes.parquet``: one row per unit (episode and mode) in battery order; only
+  deterministic columns, so the same battery gives the same table (also after a kill
+  and ``--resume``). Schema: :data:`SCHEMA`.
+- ``timing.parquet``: the wall-clock columns (``key``, ``wall_s``, ``mpc_p50_ms``,
+  ``mpc_p99_ms``, ``mpc_solve_ms``), which differ run to run.
+- ``kpis.json``: :func:`testbed.battery.kpis.battery_kpis` plus the battery's identity.
+- ``report.html``: the static report (``testbed.battery.report``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shlex
+import shutil
+import sys
+import tempfile
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa  # type: ignore[import-untyped]
+import pyarrow.parquet as pq  # type: ignore[import-untyped]
+from tqdm import tqdm
+
+from testbed import __version__
+from testbed.battery.executor import Executor, LocalExecutor, Unit
+from testbed.battery.kpis import battery_kpis
+from testbed.battery.regress import code_sha256
+from testbed.battery.spec import Battery, EpisodeJob, plan
+from testbed.errors import InputError
+
+EPISODES_DIR = "episodes"
+ROW = "row.json"
+HEAD = "battery.json"
+#: Row columns that depend on the machine's wall clock (kept out of episodes.parquet).
+TIMING_COLUMNS = ("wall_s", "mpc_p50_ms", "mpc_p99_ms", "mpc_solve_ms")
+
+_F, _I, _S, _B = pa.float64(), pa.int64(), pa.string(), pa.bool_()
+#: ``episodes.parquet``: one row per episode (unit) and mode, in battery order.
+SCHEMA = pa.schema([
+    ("key", _S), ("job_id", _S), ("mode", _S), ("scenario_class", _S), ("class_name", _S),
+    ("sweep", _I),
+    ("base", _S), ("overrides", _S), ("seed", _I), ("scenario", _S), ("backend", _S),
+    ("intersection", _S), ("manoeuvre", _S), ("driver_profile", _S), ("weather", _S),
+    ("faults", _I), ("failed", _B), ("error", _S), ("error_detail", _S),
+    ("outcome", _S), ("collision", _B), ("collision_with", _S), ("hazardous", _B),
+    ("min_ttc_s", _F), ("duration_s", _F), ("distance_m", _F), ("predictor", _S),
+    ("interventions", _I), ("intervention_s", _F), ("intervention_magnitude", _F),
+    ("warnings", _I), ("first_intervention_s", _F), ("first_warning_s", _F),
+    ("mpc_solves", _I), ("mpc_failures", _I), ("mpc_fallbacks", _I), ("mpc_soft", _I),
+    ("ade_variational_m", _F), ("fde_variational_m", _F), ("ade_odometry_m", _F),
+    ("fde_odometry_m", _F), ("ade_mixture_m", _F), ("fde_mixture_m", _F),
+    ("out_dir", _S), ("rerun", _S),
+])
+TIMING_SCHEMA = pa.schema([("key", _S), ("wall_s", _F), ("mpc_p50_ms", _F),
+                           ("mpc_p99_ms", _F), ("mpc_solve_ms", pa.list_(_F))])
+
+
+@dataclass(frozen=True, slots=True)
+class BatteryResult:
+    out: Path
+    rows: list[dict[str, Any]]
+    kpis: dict[str, Any]
+    ran: int
+    kept: int
+    report: Path | None
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".partial")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _check_model(model: Path | None, source: str) -> None:
+    if model is None:
+        return
+    if not model.is_file():
+        raise InputError(source, "model", f"model file not found: {model}")
+    from testbed.predict.model import TrajectoryModel
+
+    TrajectoryModel.load(model)  # InputError naming the file: wrong version, corrupt
+
+
+def units_of(battery: Battery, jobs: list[EpisodeJob], out: Path, model: Path | None,
+             battery_path: Path) -> list[Unit]:
+    """Every (job, mode) of the battery, in battery order, with its folder and the
+    command that reruns it alone."""
+    units = []
+    for job in jobs:
+        for mode in job.modes:
+            key = f"{job.id}-{mode}"
+            cmd = ["testbed", "battery", str(battery_path), "--out", f"{out}-rerun-{key}",
+                   "--only", key]
+            if model is not None:
+                cmd += ["--model", str(model)]
+            units.append(Unit(job, mode, str(out / EPISODES_DIR / key),
+                              str(model) if model is not None else None, battery.timeout_s,
+                              shlex.join(cmd)))
+    return units
+
+
+def _head(battery: Battery, path: Path, model: Path | None, units: list[Unit]
+          ) -> dict[str, Any]:
+    return {"name": battery.name, "description": battery.description,
+            "source": str(path), "sha256": _sha256(path),
+            "model": str(model) if model is not None else None,
+            "model_sha256": _sha256(model) if model is not None else None,
+            "paired": battery.paired, "testbed": __version__, "code_sha256": code_sha256(),
+            "units": [u.key for u in units]}
+
+
+def _claim(out: Path, head: dict[str, Any], resume: bool) -> None:
+    """Check ``out`` against the battery; raises InputError when it holds another one,
+    or this one without ``--resume``."""
+    if out.exists() and not out.is_dir():
+        raise InputError("--out", "", f"{out} exists and is not a directory")
+    head_path = out / HEAD
+    if head_path.is_file():
+        try:
+            old = json.loads(head_path.read_text())
+        except ValueError:
+            old = None
+        same = isinstance(old, dict) and all(
+            old.get(k) == head[k] for k in ("sha256", "model_sha256", "units"))
+        if not same:
+            raise InputError("--out", "", f"{out} holds a different battery (other file "
+                                          "content, model or units); choose another "
+                                          "directory")
+        if not resume:
+            raise InputError("--out", "", f"{out} already holds this battery; pass "
+                                          "--resume to continue it, or choose another "
+                                          "directory")
+    elif out.is_dir() and any(out.iterdir()):
+        raise InputError("--out", "", f"{out} is not empty and holds no battery; choose "
+                                      "another directory")
+
+
+def read_row(unit_dir: Path) -> dict[str, Any] | None:
+    """A done unit's row (None when the unit is not done, or its row is unreadable)."""
+    try:
+        row: dict[str, Any] = json.loads((unit_dir / ROW).read_text())
+        return row
+    except (OSError, ValueError):
+        return None
+
+
+def _store_row(unit: Unit, row: dict[str, Any]) -> None:
+    d = Path(unit.out_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    _write_atomic(d / ROW, json.dumps(row, indent=1, sort_keys=True) + "\n")
+
+
+def _table(rows: list[dict[str, Any]], schema: pa.Schema) -> pa.Table:
+    cols: dict[str, list[Any]] = {f.name: [] for f in schema}
+    for r in rows:
+        for f in schema:
+            v = r.get(f.name)
+            if f.name == "overrides":
+                v = json.dumps(v, sort_keys=True)
+            elif f.name == "out_dir" and v is not None:
+                v = Path(v).relative_to(Path(v).parent.parent).as_posix()
+            cols[f.name].append(v)
+    return pa.table(cols, schema=schema)
+
+
+def _write_parquet(table: pa.Table, path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.partial")
+    pq.write_table(table, tmp, compression="zstd")
+    with tmp.open("rb") as fh:
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def consolidate(out: Path, units: list[Unit], head: dict[str, Any]
+                ) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """episodes.parquet, timing.parquet and kpis.json from the units' rows."""
+    rows = []
+    for u in units:
+        row = read_row(Path(u.out_dir))
+        if row is None:
+            raise RuntimeError(f"unit {u.key} has no row after the battery ran")
+        rows.append(row)
+    _write_parquet(_table(rows, SCHEMA), out / "episodes.parquet")
+    _write_parquet(_table(rows, TIMING_SCHEMA), out / "timing.parquet")
+    k = battery_kpis(rows)
+    doc = {"battery": head["name"], "source": head["source"], "sha256": head["sha256"],
+           "model": head["model"], "model_sha256": head["model_sha256"],
+           "testbed": head["testbed"], **k}
+    _write_atomic(out / "kpis.json", json.dumps(doc, indent=2) + "\n")
+    return rows, doc
+
+
+class _Progress:
+    """The progress bar with live counts (ETA from tqdm)."""
+
+    def __init__(self, total: int, initial: int, rows: list[dict[str, Any]]) -> None:
+        self.bar = tqdm(total=total, initial=initial, desc="battery", unit="ep",
+                        dynamic_ncols=True, disable=None, file=sys.stderr)
+        self.counts = {"collisions": 0, "interventions": 0, "failed": 0}
+        for r in rows:
+            self._count(r)
+        self.bar.set_postfix(self.counts)
+
+    def _count(self, row: dict[str, Any]) -> None:
+        if row.get("failed"):
+            self.counts["failed"] += 1
+            return
+        self.counts["collisions"] += bool(row.get("collision"))
+        self.counts["interventions"] += int(row.get("interventions") or 0)
+
+    def update(self, row: dict[str, Any]) -> None:
+        self._count(row)
+        self.bar.set_postfix(self.counts)
+        self.bar.update()
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def make_executor(name: str, workers: int, address: str | None) -> Executor:
+    """The executor by name: ``local`` (default) or ``ray``."""
+    if name == "local":
+        if address is not None:
+            raise InputError("--address", "", "only with --executor ray")
+        return LocalExecutor(workers)
+    if name == "ray":
+        from testbed.battery.ray_executor import RayExecutor
+
+        return RayExecutor(workers, address=address)
+    raise InputError("--executor", "", f"unknown executor {name!r} (local or ray)")
+
+
+def run_battery(path: str | Path, out: str | Path, *, workers: int = 1,
+                executor: str = "local", address: str | None = None, resume: bool = False,
+                model: str | Path | None = None, only: tuple[str, ...] = (),
+                report: bool = True) -> BatteryResult:
+    """Run (or resume) a battery into ``out``; see the module doc for what is written.
+
+    Raises:
+        InputError: a bad battery file (nothing written), a bad option, or an ``out``
+            that holds something else.
+    """
+    path, out = Path(path), Path(out).resolve()
+    if workers < 1:
+        raise InputError("--workers", "", f"must be >= 1, got {workers}")
+    battery, jobs = plan(path)
+    src = str(path)
+    model_path = Path(model).resolve() if model is not None else battery.model_path()
+    _check_model(model_path, "--model" if model is not None else src)
+    units = units_of(battery, jobs, out, model_path, path)
+    if only:
+        known = {u.key for u in units}
+        unknown = sorted(set(only) - known)
+        if unknown:
+            raise InputError("--only", "", f"no such unit in {path}: {', '.join(unknown)}")
+        units = [u for u in units if u.key in set(only)]
+    ex = make_executor(executor, workers, address)  # checks the options before writing
+    head = _head(battery, path, model_path, units)
+    head["command"] = shlex.join([Path(sys.argv[0]).name, *sys.argv[1:]])
+    _claim(out, head, resume)
+    (out / EPISODES_DIR).mkdir(parents=True, exist_ok=True)
+    if not (out / HEAD).is_file():
+        _write_atomic(out / HEAD, json.dumps(head, indent=2) + "\n")
+    done = {u.key: r for u in units if (r := read_row(Path(u.out_dir))) is not None}
+    todo = [u for u in units if u.key not in done]
+    for u in todo:  # half-written folders of units that were in flight when killed
+        shutil.rmtree(u.out_dir, ignore_errors=True)
+    progress = _Progress(len(units), len(done), list(done.values()))
+    try:
+        for unit, row in _run(ex, todo):
+            _store_row(unit, row)
+            progress.update(row)
+    finally:
+        progress.close()
+    rows, kpis = consolidate(out, units, head)
+    page = None
+    if report:
+        from testbed.battery.report import write_report
+
+        page = write_report(out)
+    return BatteryResult(out, rows, kpis, len(todo), len(done), page)
+
+
+def _run(ex: Executor, units: list[Unit]) -> Iterator[tuple[Unit, dict[str, Any]]]:
+    if not units:
+        return iter(())
+    return ex.run(units)
+
+
+def print_summary(result: BatteryResult) -> None:
+    """The headline KPIs and where the results are."""
+    o = result.kpis["overall"]
+
+    def pct(r: dict[str, Any]) -> str:
+        if r["value"] is None:
+            return "-"
+        return (f"{100 * r['value']:.1f}% [{100 * r['low']:.0f}-{100 * r['high']:.0f}] "
+                f"({r['k']}/{r['n']})")
+
+    print(f"{o['episodes']} episodes ({result.ran} run, {result.kept} kept from before), "
+          f"{o['failed_episodes']} failed, {o['pairs']} pairs")
+    for name in ("hazard_rate", "prevented_rate", "induced_rate", "intervention_rate",
+                 "nuisance_rate", "warning_rate", "collision_rate"):
+        print(f"  {name:<18} {pct(o[name])}")
+    print(f"  interventions/km   {o['interventions_per_km']}")
+    print(f"  MPC p50/p99        {o['mpc_p50_ms']} / {o['mpc_p99_ms']} ms "
+          f"({o['mpc_solves']} solves, {o['mpc_failures']} failures)")
+    print(f"results in {result.out}/ (episodes.parquet, kpis.json, episodes/)")
+    if result.report is not None:
+        print(f"report: {result.report}")
