@@ -104,6 +104,12 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
         run_sensor_bench(Path(args.out), quick=args.quick)
         return 0
+    if args.battery:
+        from testbed.bench import run_battery_bench
+
+        run_battery_bench(Path(args.out), Path(args.battery_file) if args.battery_file
+                          else None, quick=args.quick)
+        return 0
     if args.predictor:
         from testbed.bench import run_predictor_bench
 
@@ -210,9 +216,13 @@ def _cmd_train(args: argparse.Namespace) -> int:
         raise InputError("--lr", "", f"must be positive, got {args.lr}")
     if args.samples_per_epoch is not None and args.samples_per_epoch < 2:
         raise InputError("--samples-per-epoch", "", "must be >= 2")
+    if not 0 < args.estimator_expectile < 1:
+        raise InputError("--estimator-expectile", "", f"must be in (0, 1), got "
+                                                      f"{args.estimator_expectile}")
     cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                       patience=args.patience, seed=args.seed, threads=args.threads,
-                      samples_per_epoch=args.samples_per_epoch)
+                      samples_per_epoch=args.samples_per_epoch, schedule=args.schedule,
+                      estimator_expectile=args.estimator_expectile)
     if args.components < 1:
         raise InputError("--components", "", "must be >= 1")
     from testbed.predict.model import ModelSpec
@@ -275,6 +285,10 @@ def build_parser() -> argparse.ArgumentParser:
                        help="measure one online prediction at batch 1 instead")
     bench.add_argument("--model", default=None, help="model file for --predictor "
                                                      "(default: an untrained model)")
+    bench.add_argument("--battery", action="store_true",
+                       help="battery throughput with 1 and 2 workers (parallel efficiency)")
+    bench.add_argument("--battery-file", default=None,
+                       help="battery for --battery (default: the default battery)")
     bench.add_argument("--mpc", action="store_true",
                        help="measure the MPC solvers on recorded driver-only ticks instead")
     bench.add_argument("--max-ticks", type=int, default=400,
@@ -346,7 +360,11 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--out", required=True, help="model file to write (.pt)")
     tr.add_argument("--epochs", type=int, default=40)
     tr.add_argument("--batch-size", type=int, default=256)
-    tr.add_argument("--lr", type=float, default=1e-3)
+    tr.add_argument("--lr", type=float, default=3e-3, help="(peak) Adam learning rate")
+    tr.add_argument("--schedule", choices=("onecycle", "constant"), default="onecycle",
+                    help="learning-rate schedule over all epochs")
+    tr.add_argument("--estimator-expectile", type=float, default=0.5,
+                    help="tau of the confidence estimator's asymmetric L2 (0.5: plain L2)")
     tr.add_argument("--patience", type=int, default=6, help="early-stopping epochs")
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--threads", type=int, default=2, help="torch CPU threads")

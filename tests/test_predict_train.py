@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+import testbed.predict.train as train_mod
 from testbed.logs.dataset_store import split_of
 from testbed.predict.model import ModelSpec
 from testbed.predict.networks import NetworkConfig
@@ -77,10 +78,25 @@ def test_training_learns_and_is_seeded(data: tuple, tmp_path: Path) -> None:
         assert torch.equal(a, b)
 
 
-def test_resume_after_interruption_gives_the_same_model(data: tuple, tmp_path: Path) -> None:
+@pytest.mark.parametrize("stop_at", [3, 7])  # in the predictor's 3rd, the estimator's 3rd
+def test_resume_after_interruption_gives_the_same_model(data: tuple, tmp_path: Path,
+                                                        monkeypatch: pytest.MonkeyPatch,
+                                                        stop_at: int) -> None:
     p, e, v = data
     straight = train_model(SPEC, p, e, v, _cfg(4), tmp_path / "s")
-    train_model(SPEC, p, e, v, _cfg(2), tmp_path / "r")  # "interrupted" after 2 epochs
+    real = train_mod.evaluate_loss
+    calls = []
+
+    def interrupted(*args: object, **kwargs: object) -> float:
+        calls.append(1)  # one validation per epoch, after its steps, before its checkpoint
+        if len(calls) == stop_at:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(train_mod, "evaluate_loss", interrupted)
+    with pytest.raises(KeyboardInterrupt):  # mid-schedule: the lr schedule must resume too
+        train_model(SPEC, p, e, v, _cfg(4), tmp_path / "r")
+    monkeypatch.setattr(train_mod, "evaluate_loss", real)
     resumed = train_model(SPEC, p, e, v, _cfg(4), tmp_path / "r")
     for a, b in zip(straight.predictor.state_dict().values(),
                     resumed.predictor.state_dict().values(), strict=True):

@@ -15,6 +15,13 @@ sum), and both weight regularisers act on the positive weights before normalisat
 Standard deviations are exp(log_std) clamped to [STD_FLOOR, STD_CEIL] metres: the floor
 keeps log_prob finite when the head drives a component onto a training target, the
 ceiling keeps exp() from overflowing. Clamping stops the gradient outside the range.
+
+The floor is 0.1 m, not a numerical epsilon: about 40 % of our samples are a car standing
+still, whose future coefficients are exactly zero. With a floor of 1 mm each of those
+samples could lower the NLL by up to D log(1000) ~ 69 nats just by shrinking its standard
+deviations, and training spent itself on that instead of the means of the moving cases
+(validation L2 at 3 s: 2.30 m with a 1 mm floor, 1.72 m with 5 cm, same budget, no
+images). 0.1 m per coefficient is below anything the co-pilot needs to resolve.
 """
 
 from __future__ import annotations
@@ -26,7 +33,7 @@ import torch
 from torch import distributions as td
 from torch.nn import functional
 
-STD_FLOOR = 1e-3  # m
+STD_FLOOR = 0.1  # m
 STD_CEIL = 1e3  # m
 _WEIGHT_FLOOR = 1e-12  # keeps sqrt differentiable and probs strictly positive
 

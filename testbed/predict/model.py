@@ -73,12 +73,13 @@ class ModelSpec:
     horizon_s: float = 3.0
     step_s: float = 0.1
     components: int = 3
-    image_size: tuple[int, int] = (64, 48)
+    image_size: tuple[int, int] = (32, 24)
     threshold_m: float = UNCERTAIN_THRESHOLD_M
     samples: int = 32
-    # A narrower CNN than NetworkConfig's default: training cost on a 2-core CPU is the
-    # image child's (about 3x less at 8-16-16 channels), and 64x48 renders hold little
-    # detail that wider layers could use.
+    # A narrower CNN than NetworkConfig's default, on 32x24 images: training cost on a
+    # 2-core CPU is the image child's (about 3x less at 8-16-16 channels, 4x less again at
+    # 32x24 than at 64x48), and what the renders tell about the next 3 s (road layout,
+    # signal colour, a car ahead) survives at that size.
     network: NetworkConfig = field(default_factory=lambda: NetworkConfig(
         image_channels=(8, 16, 16)))
 

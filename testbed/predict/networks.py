@@ -267,8 +267,18 @@ def error_polynomial(coeffs: torch.Tensor, horizons_s: torch.Tensor) -> torch.Te
 
 
 def confidence_loss(coeffs: torch.Tensor, horizons_s: torch.Tensor,
-                    errors_m: torch.Tensor) -> torch.Tensor:
+                    errors_m: torch.Tensor, expectile: float = 0.5) -> torch.Tensor:
     """Per-sample L2 loss [B]: mean over experts and horizons of (curve - realised error)^2.
+
+    ``expectile`` tau makes the L2 asymmetric (expectile regression): an underestimate
+    (curve below the realised error) weighs 2 tau, an overestimate 2 (1 - tau). tau = 0.5
+    is the paper's plain L2 (weights 1, the conditional mean of the error); tau > 0.5
+    estimates an upper expectile of the error. Why one would: the arbiter flags a case
+    "uncertain" when the best estimate reaches the threshold, and realised errors are
+    right-skewed (most drives are easy, a few go badly wrong), so the conditional mean
+    sits below the threshold in many cases whose error ends above it. An upper expectile
+    is still a least-squares fit (smooth, unique minimiser), just of a higher statistic
+    of the same error distribution.
 
     The curve is not clipped at 0 here (the arbiter clips), so the gradient never vanishes.
 
@@ -276,13 +286,18 @@ def confidence_loss(coeffs: torch.Tensor, horizons_s: torch.Tensor,
         coeffs: [B, E, 3] estimator output.
         horizons_s: [H] horizons in seconds.
         errors_m: [B, E, H] realised L2 errors of each expert in metres.
+        expectile: tau in (0, 1).
     """
     if coeffs.ndim != 3 or coeffs.shape[-1] != 3 or horizons_s.ndim != 1 \
             or errors_m.shape != (*coeffs.shape[:2], horizons_s.shape[0]):
         raise ValueError(f"expected coeffs [B, E, 3], horizons [H], errors [B, E, H]; got"
                          f" {list(coeffs.shape)}, {list(horizons_s.shape)},"
                          f" {list(errors_m.shape)}")
-    return ((error_polynomial(coeffs, horizons_s) - errors_m) ** 2).mean(dim=(-2, -1))
+    if not 0.0 < expectile < 1.0:
+        raise ValueError(f"expectile must be in (0, 1), got {expectile}")
+    residual = errors_m - error_polynomial(coeffs, horizons_s)  # > 0: underestimate
+    weight = torch.where(residual > 0, 2.0 * expectile, 2.0 * (1.0 - expectile))
+    return (weight * residual**2).mean(dim=(-2, -1))
 
 
 def fit_error_polynomial(horizons_s: torch.Tensor, errors_m: torch.Tensor) -> torch.Tensor:

@@ -105,8 +105,11 @@ def run_training(data_dir: Path, model_path: Path, *, spec: ModelSpec | None = N
     work = work_dir or model_path.with_name(f".{model_path.stem}.work")
     plan = {"data": str(Path(data_dir).resolve()), "dataset_sha": ds.manifest.get("sha256", ""),
             "shards": len(ds.shards), "samples": len(ds), "spec": spec.to_dict(),
+            # the estimator's own settings are left out: its checkpoint records them (with
+            # the predictor it learnt from), so changing them retrains only the estimator
             "config": {k: getattr(cfg, k) for k in ("epochs", "batch_size", "lr", "patience",
-                                                    "seed", "samples_per_epoch")}}
+                                                    "seed", "samples_per_epoch",
+                                                    "schedule")}}
     work.mkdir(parents=True, exist_ok=True)
     plan_file = work / "plan.json"
     if plan_file.exists() and json.loads(plan_file.read_text()) != plan:

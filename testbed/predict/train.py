@@ -34,6 +34,7 @@ from testbed.predict.model import ModelSpec, TrajectoryModel, past_coefficients,
 from testbed.predict.networks import ALL_CHILDREN, Child, confidence_loss
 
 FloatArray = npt.NDArray[np.float64]
+SCHEDULES = ("onecycle", "constant")
 
 
 class TrainingArrays(NamedTuple):
@@ -74,6 +75,12 @@ class TrainingArrays(NamedTuple):
 class TrainConfig:
     """Optimisation settings (Adam as in the paper; more lr and fewer epochs for a CPU).
 
+    The learning rate follows a one-cycle schedule by default (warm up to ``lr`` over the
+    first 15 % of the steps, cosine down to lr / 1e4): on a fixed CPU budget of a few
+    thousand steps it trains the predictor much further than a constant rate (validation
+    L2 at 3 s of a no-image proxy after 3,000 steps: 1.39 m one-cycle at 3e-3, 1.72 m
+    with a constant 1e-3 and the same floor on the standard deviations).
+
     Attributes:
         epochs: maximum epochs of each network.
         batch_size: samples per step.
@@ -83,16 +90,21 @@ class TrainConfig:
         threads: torch CPU threads.
         samples_per_epoch: draw this many samples (without replacement) per epoch instead
             of the whole split: a fixed compute budget per epoch on a large dataset.
+        schedule: "onecycle" (peak ``lr``, over epochs x steps per epoch) or "constant".
+        estimator_expectile: tau of the confidence estimator's asymmetric L2 (0.5: the
+            paper's plain L2; see ``networks.confidence_loss``).
         loss: GMM regulariser weights.
     """
 
     epochs: int = 40
     batch_size: int = 256
-    lr: float = 1e-3
+    lr: float = 3e-3
     patience: int = 6
     seed: int = 0
     threads: int = 2
     samples_per_epoch: int | None = None
+    schedule: str = "onecycle"
+    estimator_expectile: float = 0.5
     loss: GmmLossWeights = field(default_factory=GmmLossWeights)
 
     def __post_init__(self) -> None:
@@ -102,6 +114,12 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.lr must be > 0, got {self.lr}")
         if self.samples_per_epoch is not None and self.samples_per_epoch < 2:
             raise ValueError("TrainConfig.samples_per_epoch must be >= 2")
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f"TrainConfig.schedule must be one of {SCHEDULES}, got"
+                             f" {self.schedule!r}")
+        if not 0.0 < self.estimator_expectile < 1.0:
+            raise ValueError("TrainConfig.estimator_expectile must be in (0, 1), got"
+                             f" {self.estimator_expectile}")
 
 
 class Prepared(NamedTuple):
@@ -192,12 +210,31 @@ def expert_errors(model: TrajectoryModel, inputs: PredictorInputs, future_xy: to
                         (odo - future_xy).norm(dim=-1)], dim=1)
 
 
-def _estimator_loss(model: TrajectoryModel, inputs: PredictorInputs, _target: torch.Tensor,
-                    future: torch.Tensor) -> torch.Tensor:
+def with_expert_errors(model: TrajectoryModel, data: Prepared, batch_size: int = 1024
+                       ) -> Prepared:
+    """``data`` with ``target`` replaced by both experts' realised errors [N, 2, H].
+
+    The predictor is frozen (eval mode, deterministic) while the estimator trains, so its
+    errors are computed once here instead of once per estimator step.
+    """
     model.predictor.eval()
-    errors = expert_errors(model, inputs, future)
-    horizons = torch.as_tensor(model.spec.horizons_s, dtype=torch.float32)
-    return confidence_loss(model.estimator(inputs), horizons, errors)
+    n = data.past.shape[0]
+    parts = []
+    for lo in range(0, n, batch_size):
+        idx = torch.arange(lo, min(n, lo + batch_size))
+        inputs, _, future = data.batch(idx)
+        parts.append(expert_errors(model, impute_missing(model, inputs), future))
+    return data._replace(target=torch.cat(parts).float())
+
+
+def _estimator_loss(cfg: TrainConfig) -> Loss:
+    def loss(model: TrajectoryModel, inputs: PredictorInputs, errors: torch.Tensor,
+             _future: torch.Tensor) -> torch.Tensor:
+        horizons = torch.as_tensor(model.spec.horizons_s, dtype=torch.float32)
+        return confidence_loss(model.estimator(inputs), horizons, errors,
+                               cfg.estimator_expectile)
+
+    return loss
 
 
 def state_digest(net: torch.nn.Module) -> str:
@@ -216,6 +253,11 @@ def _epochs(model: TrajectoryModel, net: torch.nn.Module, loss_fn: Loss, train: 
     was made against a different ``depends_on`` (the estimator learns the predictor's
     errors, so a predictor that trained on invalidates it)."""
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    n = train.past.shape[0]
+    per_epoch = len(range(0, min(n, cfg.samples_per_epoch or n) - 1, cfg.batch_size))
+    sched = (torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, pct_start=0.15,
+                                                 total_steps=max(1, cfg.epochs * per_epoch))
+             if cfg.schedule == "onecycle" else None)
     state: dict[str, Any] = {"epoch": 0, "best": math.inf, "bad": 0, "history": [],
                              "best_state": None, "depends_on": depends_on}
     if ckpt.exists():
@@ -223,8 +265,9 @@ def _epochs(model: TrajectoryModel, net: torch.nn.Module, loss_fn: Loss, train: 
         if saved["state"].get("depends_on", "") == depends_on:
             net.load_state_dict(saved["net"])
             opt.load_state_dict(saved["opt"])
+            if sched is not None and saved.get("sched") is not None:
+                sched.load_state_dict(saved["sched"])
             state = saved["state"]
-    n = train.past.shape[0]
     bar = tqdm(total=cfg.epochs, initial=state["epoch"], desc=label, unit="epoch",
                disable=None)
     while state["epoch"] < cfg.epochs and state["bad"] < cfg.patience:
@@ -244,6 +287,8 @@ def _epochs(model: TrajectoryModel, net: torch.nn.Module, loss_fn: Loss, train: 
             loss.backward()
             torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
             opt.step()
+            if sched is not None and sched.last_epoch < sched.total_steps:
+                sched.step()
             total += float(loss.detach()) * len(idx)
             count += len(idx)
         val_loss = evaluate_loss(model, net, loss_fn, val, cfg.batch_size)
@@ -256,7 +301,8 @@ def _epochs(model: TrajectoryModel, net: torch.nn.Module, loss_fn: Loss, train: 
         else:
             state["bad"] += 1
         tmp = ckpt.with_name(ckpt.name + ".tmp")
-        torch.save({"net": net.state_dict(), "opt": opt.state_dict(), "state": state}, tmp)
+        torch.save({"net": net.state_dict(), "opt": opt.state_dict(), "state": state,
+                    "sched": None if sched is None else sched.state_dict()}, tmp)
         os.replace(tmp, ckpt)
         bar.update(1)
         bar.set_postfix(train=f"{total / max(count, 1):.3f}", val=f"{val_loss:.3f}")
@@ -311,9 +357,12 @@ def train_model(spec: ModelSpec, predictor_data: Prepared, estimator_data: Prepa
     t1 = time.perf_counter()
     est: dict[str, Any] = {}
     if estimator:
-        est = _epochs(model, model.estimator, _estimator_loss, estimator_data, val_data, cfg,
+        est = _epochs(model, model.estimator, _estimator_loss(cfg),
+                      with_expert_errors(model, estimator_data),
+                      with_expert_errors(model, val_data), cfg,
                       work_dir / f"{label}-estimator.ckpt", f"{label}: estimator", 2,
-                      depends_on=state_digest(model.predictor))
+                      depends_on=f"{state_digest(model.predictor)}"
+                                 f":expectile={cfg.estimator_expectile}")
     t2 = time.perf_counter()
     model.meta.update({
         "children": [str(c) for c in children],
@@ -325,5 +374,6 @@ def train_model(spec: ModelSpec, predictor_data: Prepared, estimator_data: Prepa
         "train_s": {"predictor": round(t1 - t0, 1), "estimator": round(t2 - t1, 1)},
         "config": {"epochs": cfg.epochs, "batch_size": cfg.batch_size, "lr": cfg.lr,
                    "patience": cfg.patience, "seed": cfg.seed,
-                   "samples_per_epoch": cfg.samples_per_epoch}})
+                   "samples_per_epoch": cfg.samples_per_epoch, "schedule": cfg.schedule,
+                   "estimator_expectile": cfg.estimator_expectile}})
     return model.eval()

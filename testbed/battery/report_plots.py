@@ -1,0 +1,322 @@
+"""The figures of the battery report (``testbed/battery/report.py``), as image bytes.
+
+Matplotlib (Agg) for the plots, OpenCV for the replay's top-down frames (hundreds of
+them: matplotlib would take seconds). Every function returns encoded bytes (PNG or
+JPEG) and never writes a file; strings that reach a plot go through :func:`mpl_text`
+so that a ``$`` in a scenario name is not read as mathtext.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import cv2
+import matplotlib.pyplot as plt
+import numpy as np
+import numpy.typing as npt
+from matplotlib.collections import LineCollection
+from matplotlib.patches import Polygon as PatchPolygon
+
+from testbed.datatypes import EgoState, RoadUsers
+from testbed.sim.geometry import box_corners
+
+#: The rates drawn per scenario class, with their titles.
+CLASS_RATES = (("intervention_rate", "intervention rate"), ("nuisance_rate", "nuisance rate"),
+               ("prevented_rate", "prevented rate (hazardous, no collision)"))
+
+_ACTION_COLOURS = {"intervene": "#c44e52", "warn": "#f0a30a"}
+
+
+def mpl_text(s: object) -> str:
+    """A string safe for a matplotlib label: ``$`` escaped (no mathtext)."""
+    return str(s).replace("$", r"\$")
+
+
+def _png(fig: Any, dpi: int = 90) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def rates_by_class(kpis: dict[str, Any]) -> bytes | None:
+    """Intervention, nuisance and prevented rates per class, 95% Wilson error bars;
+    ``overall`` on top. None when kpis.json has no classes and no overall figures."""
+    by_class = dict(kpis.get("by_class") or {})
+    rows = [("overall", kpis.get("overall") or {}), *sorted(by_class.items())]
+    if not any(isinstance(k, dict) for _n, k in rows):
+        return None
+    labels = [mpl_text(n) for n, _ in rows]
+    height = 1.2 + 0.32 * len(rows)
+    fig, axes = plt.subplots(1, len(CLASS_RATES), figsize=(12, height), sharey=True,
+                             squeeze=False, layout="constrained")
+    y = np.arange(len(rows))[::-1]
+    for ax, (key, title) in zip(axes[0], CLASS_RATES, strict=True):
+        for yi, (name, k) in zip(y, rows, strict=True):
+            r = (k or {}).get(key) if isinstance(k, dict) else None
+            colour = "k" if name == "overall" else "#4c72b0"
+            if not isinstance(r, dict) or r.get("value") is None:
+                ax.text(0.02, yi, "n = 0", va="center", fontsize=7, color="#888888")
+                continue
+            v, lo, hi = float(r["value"]), float(r["low"]), float(r["high"])
+            ax.errorbar([v], [yi], xerr=[[v - lo], [hi - v]], fmt="o", color=colour,
+                        ms=4, capsize=3, lw=1.2)
+            ax.text(0.99, yi, f"{r.get('k', '?')}/{r.get('n', '?')}", ha="right",
+                    va="center", fontsize=6, color="#555555")
+        ax.set_xlim(0.0, 1.0)
+        ax.set_title(title, fontsize=9)
+        ax.grid(axis="x", alpha=0.3)
+        ax.set_xlabel("rate (95% Wilson interval)", fontsize=8)
+    axes[0][0].set_yticks(y)
+    axes[0][0].set_yticklabels(labels, fontsize=7)
+    axes[0][0].set_ylim(-0.6, len(rows) - 0.4)
+    return _png(fig)
+
+
+@dataclass(frozen=True, slots=True)
+class Timeline:
+    """One assisted episode's /copilot/decision series."""
+
+    title: str
+    time_s: npt.NDArray[np.float64]
+    p_collision: npt.NDArray[np.float64]
+    p_collision_hold: npt.NDArray[np.float64]
+    confidence: npt.NDArray[np.float64]
+    actions: tuple[str, ...]
+    collision_s: float | None = None
+
+
+def _spans(times: npt.NDArray[np.float64], actions: Sequence[str], action: str,
+           dt: float) -> list[tuple[float, float]]:
+    spans: list[tuple[float, float]] = []
+    start = None
+    for t, a in zip(times, actions, strict=True):
+        if a == action and start is None:
+            start = float(t)
+        elif a != action and start is not None:
+            spans.append((start, float(t)))
+            start = None
+    if start is not None:
+        spans.append((start, float(times[-1]) + dt))
+    return spans
+
+
+def risk_timelines(timelines: Sequence[Timeline]) -> bytes | None:
+    """Risk (p_collision predicted and held input) and confidence against time, one panel
+    per episode; interventions shaded red, warnings orange."""
+    if not timelines:
+        return None
+    fig, axes = plt.subplots(len(timelines), 1, figsize=(10, 1.9 * len(timelines) + 0.4),
+                             squeeze=False)
+    for ax, tl in zip(axes[:, 0], timelines, strict=True):
+        dt = float(np.median(np.diff(tl.time_s))) if len(tl.time_s) > 1 else 0.1
+        for action, colour in _ACTION_COLOURS.items():
+            for i, (a, b) in enumerate(_spans(tl.time_s, tl.actions, action, dt)):
+                ax.axvspan(a, b, color=colour, alpha=0.18, lw=0,
+                           label=action if i == 0 else None)
+        ax.plot(tl.time_s, tl.p_collision, color="#c44e52", lw=1.1, label="p_collision")
+        ax.plot(tl.time_s, tl.p_collision_hold, color="#8c564b", lw=0.9, ls="--",
+                label="p_collision (held input)")
+        ax.plot(tl.time_s, tl.confidence, color="#4c72b0", lw=1.1, label="confidence")
+        if tl.collision_s is not None:
+            ax.axvline(tl.collision_s, color="k", lw=1.2, ls=":", label="collision")
+        ax.set_ylim(-0.03, 1.03)
+        ax.set_xlim(float(tl.time_s[0]) if len(tl.time_s) else 0.0,
+                    float(tl.time_s[-1]) + dt if len(tl.time_s) else 1.0)
+        ax.set_title(mpl_text(tl.title), fontsize=8, loc="left")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper left", fontsize=6, ncol=6, framealpha=0.8)
+    axes[-1, 0].set_xlabel("episode time [s]")
+    fig.tight_layout()
+    return _png(fig)
+
+
+def mpc_histogram(solve_ms: Sequence[float]) -> bytes | None:
+    """Histogram of the MPC solve times (wall clock) with p50 and p99 lines."""
+    ms = np.asarray([v for v in solve_ms if v is not None and math.isfinite(v)], dtype=float)
+    if ms.size == 0:
+        return None
+    fig, ax = plt.subplots(figsize=(7, 3))
+    ax.hist(ms, bins=min(60, max(10, ms.size // 10)), color="#4c72b0", alpha=0.85)
+    for q, ls in ((50, "--"), (99, ":")):
+        v = float(np.percentile(ms, q))
+        ax.axvline(v, color="k", ls=ls, lw=1.0, label=f"p{q} {v:.1f} ms")
+    ax.set_xlabel("MPC solve time [ms] (wall clock)")
+    ax.set_ylabel("solves")
+    ax.set_title(f"{ms.size} solves", fontsize=9)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return _png(fig)
+
+
+@dataclass(frozen=True, slots=True)
+class PredictionPanel:
+    """One frame of the trajectory figure, in the map frame.
+
+    Attributes:
+        time_s: the frame's time.
+        ego: the ego at that time.
+        past_xy: [P, 2] the true past path (map frame).
+        true_xy: [F, 2] the true future path.
+        samples_xy: [S, H, 2] predicted samples (map frame).
+        mean_xy: [H, 2] the predicted mean (chosen expert).
+        users: the other road users at that time.
+    """
+
+    time_s: float
+    ego: EgoState
+    past_xy: npt.NDArray[np.float64]
+    true_xy: npt.NDArray[np.float64]
+    samples_xy: npt.NDArray[np.float64]
+    mean_xy: npt.NDArray[np.float64]
+    users: RoadUsers | None
+
+
+def ego_to_map(ego: EgoState, xy: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """Points [..., 2] in the ego frame (x forward, y left) to the map frame."""
+    c, s = math.cos(ego.heading_rad), math.sin(ego.heading_rad)
+    x, y = xy[..., 0], xy[..., 1]
+    return np.stack([ego.x_m + c * x - s * y, ego.y_m + s * x + c * y], axis=-1)
+
+
+def prediction_panels(panels: Sequence[PredictionPanel], title: str) -> bytes | None:
+    """Predicted samples (blue) and the true path (red), as in the paper's figures."""
+    if not panels:
+        return None
+    n = len(panels)
+    fig, axes = plt.subplots(1, n, figsize=(3.2 * n, 3.6), squeeze=False)
+    for ax, p in zip(axes[0], panels, strict=True):
+        if p.users is not None:
+            for j in range(len(p.users)):
+                xy = p.users.xy_m[j]
+                if math.dist(xy, (p.ego.x_m, p.ego.y_m)) > 60.0:
+                    continue
+                c = box_corners(xy[0], xy[1], p.users.heading_rad[j], p.users.length_m[j],
+                                p.users.width_m[j])
+                ax.add_patch(PatchPolygon(c, closed=True, fc="#bbbbbb", ec="#777777", lw=0.4))
+        if len(p.samples_xy):
+            ax.add_collection(LineCollection(list(p.samples_xy), colors="#1f5fbf", lw=0.6,
+                                             alpha=0.25, label="predicted samples"))
+        if len(p.mean_xy):
+            ax.plot(p.mean_xy[:, 0], p.mean_xy[:, 1], color="#0b2f7a", lw=1.2, ls="--",
+                    label="predicted mean")
+        if len(p.past_xy):
+            ax.plot(p.past_xy[:, 0], p.past_xy[:, 1], color="#555555", lw=1.2, label="past")
+        ax.plot(p.true_xy[:, 0], p.true_xy[:, 1], color="#d62728", lw=1.8, label="true future")
+        e = p.ego
+        ax.add_patch(PatchPolygon(box_corners(e.x_m, e.y_m, e.heading_rad, e.length_m,
+                                              e.width_m), closed=True, fc="#f0a30a", ec="k",
+                                  lw=0.6))
+        pts = [p.true_xy, p.past_xy, p.mean_xy.reshape(-1, 2)]
+        allp = np.vstack([q for q in pts if len(q)] + [[[e.x_m, e.y_m]]])
+        cx, cy = allp.mean(axis=0)
+        half = max(12.0, 0.6 * float(np.ptp(allp, axis=0).max()) + 4.0)
+        ax.set_xlim(cx - half, cx + half)
+        ax.set_ylim(cy - half, cy + half)
+        ax.set_aspect("equal")
+        ax.set_title(f"t = {p.time_s:.1f} s, {e.speed_mps:.1f} m/s", fontsize=8)
+        ax.tick_params(labelsize=6)
+    axes[0][0].legend(loc="lower left", fontsize=6)
+    fig.suptitle(mpl_text(title), fontsize=9)
+    fig.tight_layout()
+    return _png(fig)
+
+
+# -- replay: top-down frames (OpenCV) -------------------------------------------------------
+
+#: Top-down frame size (pixels) and scale (metres per pixel): an 88 m square around the ego.
+TOP_PX = 220
+TOP_M_PER_PX = 0.4
+
+
+def _to_px(xy: npt.NDArray[np.float64], centre: tuple[float, float]) -> npt.NDArray[np.float64]:
+    """Map-frame metres to pixel coordinates of a frame centred at ``centre``, north up."""
+    u = (xy[..., 0] - centre[0]) / TOP_M_PER_PX + TOP_PX / 2
+    v = TOP_PX / 2 - (xy[..., 1] - centre[1]) / TOP_M_PER_PX
+    return np.stack([u, v], axis=-1)
+
+
+def _poly(xy: npt.ArrayLike, centre: tuple[float, float]) -> npt.NDArray[np.int32]:
+    """Points for OpenCV's drawing functions with 2 fractional bits (``shift=2``)."""
+    return np.round(_to_px(np.asarray(xy, dtype=np.float64), centre) * 4).astype(np.int32)
+
+
+class TopDown:
+    """Top-down replay frames of one episode around the ego (north up).
+
+    Every road user's track of the episode is a lane-wide light grey band (the roads
+    driven), drawn once onto a canvas of the whole episode; each frame crops it around
+    the ego and adds the ego's path so far (blue), the other road users (grey boxes) and
+    the ego (orange; red once it collided).
+    """
+
+    def __init__(self, tracks: Sequence[npt.NDArray[np.float64]]) -> None:
+        pts = [t for t in tracks if len(t)]
+        allp = np.vstack(pts) if pts else np.zeros((1, 2))
+        margin = TOP_PX * TOP_M_PER_PX
+        self._lo = allp.min(axis=0) - margin  # map metres at the canvas' lower-left
+        hi = allp.max(axis=0) + margin
+        size = np.ceil((hi - self._lo) / TOP_M_PER_PX).astype(int) + 1
+        self._canvas = np.full((int(size[1]), int(size[0]), 3), 250, np.uint8)
+        # the canvas is a frame "centred" at the point whose pixel (0, 0) is its corner
+        self._centre = (float(self._lo[0]) + TOP_PX / 2 * TOP_M_PER_PX,
+                        float(self._lo[1]) + (size[1] - TOP_PX / 2) * TOP_M_PER_PX)
+        bands = [_poly(t, self._centre).reshape(-1, 1, 2) for t in pts if len(t) >= 2]
+        if bands:
+            cv2.polylines(self._canvas, bands, False, (222, 222, 222),
+                          max(1, round(3.2 / TOP_M_PER_PX)), cv2.LINE_AA, shift=2)
+
+    def frame(self, ego: EgoState, users: RoadUsers | None, path_xy: npt.NDArray[np.float64],
+              *, collided: bool = False, quality: int = 80) -> bytes:
+        """One frame as JPEG bytes."""
+        centre = (ego.x_m, ego.y_m)
+        u0 = round((ego.x_m - self._centre[0]) / TOP_M_PER_PX)
+        v0 = round((self._centre[1] - ego.y_m) / TOP_M_PER_PX)
+        img = np.full((TOP_PX, TOP_PX, 3), 250, np.uint8)
+        h, w = self._canvas.shape[:2]
+        su, sv = slice(max(u0, 0), min(u0 + TOP_PX, w)), slice(max(v0, 0), min(v0 + TOP_PX, h))
+        if su.start < su.stop and sv.start < sv.stop:
+            img[sv.start - v0:sv.stop - v0, su.start - u0:su.stop - u0] = self._canvas[sv, su]
+        if len(path_xy) >= 2:
+            cv2.polylines(img, [_poly(path_xy, centre).reshape(-1, 1, 2)], False,
+                          (191, 95, 31), 1, cv2.LINE_AA, shift=2)
+        if users is not None:
+            for j in range(len(users)):
+                xy = users.xy_m[j]
+                if abs(xy[0] - centre[0]) > 50 or abs(xy[1] - centre[1]) > 50:
+                    continue
+                c = box_corners(xy[0], xy[1], users.heading_rad[j], users.length_m[j],
+                                users.width_m[j])
+                cv2.fillPoly(img, [_poly(c, centre)], (120, 120, 120), cv2.LINE_AA, shift=2)
+        poly = _poly(box_corners(ego.x_m, ego.y_m, ego.heading_rad, ego.length_m, ego.width_m),
+                     centre)
+        cv2.fillPoly(img, [poly], (40, 40, 200) if collided else (10, 163, 240), cv2.LINE_AA,
+                     shift=2)
+        cv2.polylines(img, [poly], True, (0, 0, 0), 1, cv2.LINE_AA, shift=2)
+        cv2.putText(img, f"{TOP_M_PER_PX * TOP_PX:.0f} m", (4, TOP_PX - 6),
+                    cv2.FONT_HERSHEY_SIMPLEX, 0.35, (90, 90, 90), 1, cv2.LINE_AA)
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, quality])
+        if not ok:  # pragma: no cover - OpenCV encodes any uint8 image
+            raise RuntimeError("JPEG encoding failed")
+        return bytes(buf)
+
+
+def shrink_png_to_jpeg(png: bytes, width: int = 480, quality: int = 80) -> bytes | None:
+    """A PNG (e.g. an episode's trajectory.png) as a smaller JPEG; None if unreadable."""
+    img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+    if img is None:
+        return None
+    h, w = img.shape[:2]
+    if w > width:
+        img = cv2.resize(img, (width, round(h * width / w)), interpolation=cv2.INTER_AREA)
+    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, quality])
+    return bytes(buf) if ok else None
