@@ -4,8 +4,9 @@ One short scenario (named ``<script>alert(1)</script>``, a 20 s distracted left 
 a near miss at seed 5) runs paired in this process; its two units get the rows that
 ``testbed/battery/executor.py`` builds, plus a failed unit (no files) and a copy of the
 driver-only row marked as a collision (so the replay and the worst table have one).
-``episodes.parquet``, ``kpis.json`` and ``battery.json`` are written as the battery runner
-writes them. Built once per test process (both report test modules share it).
+``episodes.parquet`` (the wall-clock columns in ``timing.parquet``), ``kpis.json`` and
+``battery.json`` are written as the battery runner writes them. Built once per test
+process (both report test modules share it).
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ driver: {{profile: distracted}}
 duration_s: 20
 """
 SEED = 5
+TIMING_COLUMNS = ("wall_s", "mpc_p50_ms", "mpc_p99_ms", "mpc_solve_ms")
 _BUILT: dict[str, Path] = {}
 
 
@@ -93,7 +95,10 @@ def build(root: Path) -> Path:
     rows.append(collided)  # no DIR/episodes/<key>: read through its out_dir
     for r in rows:
         r["overrides"] = json.dumps(r["overrides"])
+    # as the runner writes them: the wall-clock columns apart, in timing.parquet
+    timing = [{"key": r["key"], **{c: r.pop(c, None) for c in TIMING_COLUMNS}} for r in rows]
     pq.write_table(pa.Table.from_pylist(rows), out / "episodes.parquet")
+    pq.write_table(pa.Table.from_pylist(timing), out / "timing.parquet")
     (out / "kpis.json").write_text(json.dumps({
         "overall": _kpis(rows),
         "by_class": {rows[0]["class_name"]: _kpis(rows[:2]),

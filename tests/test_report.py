@@ -7,9 +7,10 @@ import base64
 import itertools
 import json
 import re
-import shutil
 from pathlib import Path
 
+import pyarrow as pa
+import pyarrow.parquet as pq
 import pytest
 from report_cases import EVIL, build
 
@@ -162,29 +163,53 @@ def test_script_json_cannot_close_its_element() -> None:
     assert json.loads(s) == {"x": "</script><script>alert(1)</script>&"}
 
 
-def test_cli_rewrites_the_report(battery_dir: Path, tmp_path: Path,
-                                 capsys: pytest.CaptureFixture[str]) -> None:
-    target = battery_dir / "report.html"
-    target.unlink(missing_ok=True)
-    assert main(["report", str(battery_dir)]) == 0
-    assert target.is_file()
-    assert str(target) in capsys.readouterr().out
-    assert main(["report", str(tmp_path)]) == 2
+def test_cli_rewrites_the_report(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    d = tmp_path / "battery"
+    d.mkdir()
+    rows = [{"key": "k1-driver-only", "mode": "driver-only", "failed": True,
+             "error": "worker process died (SIGSEGV)", "class_name": "c", "seed": 0}]
+    pq.write_table(pa.Table.from_pylist(rows), d / "episodes.parquet")
+    assert main(["report", str(d)]) == 0
+    assert (d / "report.html").is_file()
+    assert str(d / "report.html") in capsys.readouterr().out
+    assert "worker process died (SIGSEGV)" in (d / "report.html").read_text()
+    assert main(["report", str(tmp_path)]) == 2  # no episodes.parquet
     assert "no episodes.parquet" in capsys.readouterr().err
     assert not (tmp_path / "report.html").exists()
 
 
-def test_trained_model_samples(battery_dir: Path, tmp_path: Path) -> None:
+def test_mpc_times_come_from_timing_parquet(battery_dir: Path, page: str) -> None:
+    res = report.load_results(battery_dir)
+    assisted = next(r for r in res.rows if r["key"] == "0123456789ab-assisted")
+    assert assisted["mpc_solve_ms"]
+    assert 'alt="MPC solve-time histogram"' in page  # drawn, not "no data"
+
+
+def test_trained_model_samples(battery_dir: Path) -> None:
     """With a model in battery.json the figure draws that model's samples."""
     model = ROOT / "results" / "models" / "default.pt"
     if not model.is_file():
         pytest.skip("results/models/default.pt is not in this checkout")
-    d = tmp_path / "with-model"
-    shutil.copytree(battery_dir, d)
-    meta = json.loads((d / "battery.json").read_text())
-    (d / "battery.json").write_text(json.dumps({**meta, "model": str(model)}))
-    page = report.write_report(d).read_text()
-    caption = page[page.index("<h2>Predicted and true trajectories</h2>"):
-                   page.index("<h2>Replay</h2>")]
+    res = report.load_results(battery_dir)
+    res.battery = {**res.battery, "model": str(model)}
+    row = next(r for r in res.rows if r["key"] == "0123456789ab-assisted")
+    figure, caption = report._prediction_figure(res, row)
+    assert figure is not None
+    assert figure.startswith(b"\x89PNG")
     assert "from the trained model default.pt" in caption
     assert "stand-in" not in caption
+
+
+def test_a_damaged_log_costs_its_figure_not_the_page(tmp_path: Path) -> None:
+    d = tmp_path / "battery"
+    ep = d / "episodes" / "k2-assisted"
+    ep.mkdir(parents=True)
+    (ep / "episode.mcap").write_bytes(b"\x89MCAP0\r\n" + b"\x00garbage" * 50)
+    rows = [{"key": "k2-assisted", "mode": "assisted", "failed": False, "collision": True,
+             "min_ttc_s": 0.0, "interventions": 1, "class_name": EVIL, "seed": 3,
+             "rerun": "testbed run x.yaml --seed 3"}]
+    pq.write_table(pa.Table.from_pylist(rows), d / "episodes.parquet")
+    page = report.write_report(d).read_text()
+    assert "<h2>Report problems</h2>" in page
+    assert "k2-assisted: replay:" in page
+    assert EVIL not in page

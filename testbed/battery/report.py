@@ -144,7 +144,8 @@ def _read_json(path: Path) -> dict[str, Any]:
 
 
 def load_results(out_dir: Path) -> BatteryResults:
-    """Read a battery folder. Raises InputError when it holds no ``episodes.parquet``."""
+    """Read a battery folder (``timing.parquet``'s columns, when there, joined into the
+    rows by key). Raises InputError when it holds no ``episodes.parquet``."""
     import pyarrow.parquet as pq  # type: ignore[import-untyped]
 
     out_dir = Path(out_dir)
@@ -156,6 +157,15 @@ def load_results(out_dir: Path) -> BatteryResults:
         rows = pq.read_table(table).to_pylist()
     except Exception as err:  # pyarrow raises several kinds for a damaged file
         raise InputError(str(table), "", f"not a readable parquet file ({err})") from None
+    timing = out_dir / "timing.parquet"  # the wall-clock columns, when kept apart
+    if timing.is_file():
+        try:
+            by_key = {t.get("key"): t for t in pq.read_table(timing).to_pylist()}
+        except Exception as err:  # as above
+            raise InputError(str(timing), "", f"not a readable parquet file ({err})") from None
+        for r in rows:
+            for k, v in by_key.get(r.get("key"), {}).items():
+                r.setdefault(k, v)
     for r in rows:
         ov = r.get("overrides")
         if isinstance(ov, str):
@@ -239,7 +249,23 @@ def fmt_kpi(v: object) -> str:
                 f"<span class=\"kn\">{frac}</span>")
     if v is None or isinstance(v, int | float | bool):
         return _fmt_num(v)
-    return f"<code>{esc(json.dumps(v, sort_keys=True, default=str))}</code>"
+    return f'<span class="nested">{_fmt_nested(v)}</span>'
+
+
+def _fmt_nested(v: object, depth: int = 0) -> str:
+    """HTML of a nested value: ``key value`` pairs, numbers rounded, strings escaped."""
+    if isinstance(v, dict) and depth < 4:
+        if _is_rate(v):
+            return fmt_kpi(v)
+        return "; ".join(f"<b>{esc(k)}</b> {_fmt_nested(x, depth + 1)}" if
+                         not isinstance(x, dict) else
+                         f"<b>{esc(k)}</b> ({_fmt_nested(x, depth + 1)})"
+                         for k, x in sorted(v.items(), key=lambda kv: str(kv[0])))
+    if isinstance(v, list | tuple) and depth < 4:
+        return "[" + ", ".join(_fmt_nested(x, depth + 1) for x in v) + "]"
+    if v is None or isinstance(v, int | float | bool):
+        return _fmt_num(v)
+    return esc(v if isinstance(v, str) else json.dumps(v, sort_keys=True, default=str))
 
 
 def _kpi_columns(kpi_sets: Sequence[dict[str, Any]]) -> list[str]:
@@ -267,22 +293,54 @@ def kpi_table(kpis: dict[str, Any]) -> str:
         cls = ' class="overall"' if name == "overall" and k is overall else ""
         cells = "".join(f"<td>{fmt_kpi(k.get(c))}</td>" for c in cols)
         body.append(f"<tr{cls}><th>{esc(name)}</th>{cells}</tr>")
+    table = (f'<div class="scroll"><table class="kpi"><thead><tr><th>class</th>{head}</tr>'
+             f'</thead><tbody>{"".join(body)}</tbody></table></div>')
     extra = {k: v for k, v in kpis.items() if k not in ("overall", "by_class")}
-    more = ""
-    if extra:
+    # another breakdown (e.g. by_profile: name to KPIs) gets a table of its own
+    groups = {k: v for k, v in extra.items() if isinstance(v, dict) and v
+              and all(isinstance(x, dict) and not _is_rate(x) for x in v.values())}
+    for key, group in sorted(groups.items()):
+        g_rows = sorted((str(n), k) for n, k in group.items())
+        g_cols = _kpi_columns([k for _n, k in g_rows])
+        g_head = "".join(f"<th>{esc(c)}</th>" for c in g_cols)
+        g_body = "".join(f"<tr><th>{esc(n)}</th>"
+                         + "".join(f"<td>{fmt_kpi(k.get(c))}</td>" for c in g_cols) + "</tr>"
+                         for n, k in g_rows)
+        table += (f"<h3>{esc(key)}</h3><div class=\"scroll\"><table class=\"kpi\"><thead>"
+                  f"<tr><th>{esc(key)}</th>{g_head}</tr></thead><tbody>{g_body}</tbody>"
+                  "</table></div>")
+    rest = {k: v for k, v in extra.items() if k not in groups}
+    if rest:
         items = "".join(f"<tr><th>{esc(k)}</th><td>{fmt_kpi(v)}</td></tr>"
-                        for k, v in sorted(extra.items()))
-        more = f'<table class="kv">{items}</table>'
-    return (f'<div class="scroll"><table class="kpi"><thead><tr><th>class</th>{head}</tr>'
-            f'</thead><tbody>{"".join(body)}</tbody></table></div>{more}')
+                        for k, v in sorted(rest.items()))
+        table += f'<h3>other</h3><table class="kv">{items}</table>'
+    return table
 
 
 # -- figures from the logs ------------------------------------------------------------------
 
+#: What the replay and the trajectory figure read (one read of a log serves both, and the
+#: timeline of the same episode).
+_FULL_TOPICS = (TOPIC_EGO, TOPIC_USERS, TOPIC_DECISION, TOPIC_METRICS, *_CAMERA_TOPICS,
+                *_SENSOR_TOPICS)
+_LOGS: dict[Path, tuple[frozenset[str], Any]] = {}
+
+
 def _read_log(path: Path, topics: Sequence[str]) -> Any:
+    """The log at ``path`` with at least ``topics`` decoded; the last read is kept for
+    the next section (reading a log, CRCs and decompression, is most of a report's cost)."""
     from testbed.logs.reader import read_log
 
-    return read_log(path, topics=topics)
+    got = _LOGS.get(path)
+    if got is not None and got[0] >= frozenset(topics):
+        return got[1]
+    want = frozenset(topics)
+    log = read_log(path, topics=sorted(want))
+    if want >= frozenset(_FULL_TOPICS):  # a full read; bounded: tens of MB each
+        if len(_LOGS) >= REPLAY_EPISODES + 2:
+            _LOGS.pop(next(iter(_LOGS)))
+        _LOGS[path] = (want, log)
+    return log
 
 
 def _timeline(res: BatteryResults, row: dict[str, Any]) -> plots.Timeline | None:
@@ -321,24 +379,30 @@ def _model_path(res: BatteryResults) -> tuple[Path | None, str]:
 
 
 def _prediction_times(log: Any, row: dict[str, Any], horizon_s: float) -> list[int]:
-    """Tick indices of the trajectory figure: around the first intervention (1.5 s
-    before, at, 1 s and 2 s after) or, without one, spread over the moving part."""
+    """Tick indices of the trajectory figure: ticks where the ego moves (at least 2 m/s,
+    so that the paths are more than a dot) with the whole horizon ahead, at least 1 s
+    apart, nearest to 3 s, 1.5 s and 0 s before and 1 s after the first intervention;
+    without one, spread over the episode."""
     times = [t for t, _e in log.ego]
-    last = len(times) - 1
     dt = times[1] - times[0] if len(times) > 1 else 0.1
     need = round(horizon_s / dt)
-    usable = [i for i in range(last - need + 1) if log.ego[i][1].speed_mps > 1.0
-              and i >= round(1.0 / dt)]
-    if not usable:
+    usable = [i for i in range(len(times) - need) if i >= round(1.0 / dt)]
+    moving = [i for i in usable if log.ego[i][1].speed_mps >= 2.0] or [
+        i for i in usable if log.ego[i][1].speed_mps > 0.3]
+    if not moving:
         return []
     first = _finite(row.get("first_intervention_s"))
     if first is not None:
-        want = [first - 1.5, first, first + 1.0, first + 2.0]
-        idx = sorted({min(usable, key=lambda i: abs(times[i] - w)) for w in want})
+        want = [first - 3.0, first - 1.5, first, first + 1.0]
     else:
-        picks = np.linspace(0, len(usable) - 1, PREDICTION_FRAMES + 2)[1:-1]
-        idx = sorted({usable[round(p)] for p in picks})
-    return idx[:PREDICTION_FRAMES]
+        want = [times[moving[round(p)]] for p in
+                np.linspace(0, len(moving) - 1, PREDICTION_FRAMES + 2)[1:-1]]
+    chosen: list[int] = []
+    for w in want:
+        free = [i for i in moving if all(abs(times[i] - times[j]) >= 1.0 for j in chosen)]
+        if free:
+            chosen.append(min(free, key=lambda i: abs(times[i] - w)))
+    return sorted(chosen)[:PREDICTION_FRAMES]
 
 
 def _spread(mean_xy: np.ndarray, error_m: np.ndarray) -> np.ndarray:
@@ -357,8 +421,7 @@ def _prediction_figure(res: BatteryResults, row: dict[str, Any]) -> tuple[bytes 
     if path is None:
         return None, "no log"
     model_path, why = _model_path(res)
-    log = _read_log(path, [TOPIC_EGO, TOPIC_USERS, *_SENSOR_TOPICS,
-                           *(_CAMERA_TOPICS if model_path else ())])
+    log = _read_log(path, _FULL_TOPICS)
     if not log.ego or not log.can:
         return None, "the log has no ego or sensor topics"
     frames = log.sensor_frames(images=False)
@@ -447,8 +510,7 @@ def _replay(res: BatteryResults, row: dict[str, Any], index: int) -> str | None:
     path = res.log_path(row)
     if path is None:
         return None
-    log = _read_log(path, [TOPIC_EGO, TOPIC_USERS, TOPIC_DECISION, TOPIC_METRICS,
-                           *_CAMERA_TOPICS])
+    log = _read_log(path, _FULL_TOPICS)
     if not log.ego:
         return None
     ego_t = [t for t, _e in log.ego]
@@ -586,6 +648,7 @@ h3{font-size:1em;margin:18px 0 4px;word-break:break-all}
 table{border-collapse:collapse;font-size:13px;margin:6px 0}
 th,td{border:1px solid #ddd;padding:3px 7px;text-align:left;vertical-align:top}
 thead th{background:#f4f4f4}table.kpi td{white-space:nowrap}
+table.kpi td .nested{white-space:normal;display:inline-block;min-width:260px;font-size:12px}
 tr.overall{background:#eef3fb;font-weight:600}tr.collision{background:#fdecec}
 table.kv th{background:#f8f8f8;width:110px}.ci{color:#666;font-size:12px}
 .kn{color:#888;font-size:11px}.none{color:#888}.note,figcaption{color:#555;font-size:12px}
@@ -634,7 +697,41 @@ _JS = """
 
 def render(res: BatteryResults) -> str:
     """The whole page as a string."""
+    _LOGS.clear()
+    try:
+        return _render(res)
+    finally:
+        _LOGS.clear()
+
+
+def _render(res: BatteryResults) -> str:
     rows = res.rows
+    # Computed in the order that lets one read of a log serve every section: the replayed
+    # episodes first (everything), then the trajectory figure and the timelines.
+    # A log that cannot be read (or a model that cannot be loaded) costs its figure, not
+    # the page: the problem is said where the figure would be.
+    problems: list[str] = []
+
+    def safe(fn: Any, row: dict[str, Any], *args: Any) -> Any:
+        try:
+            return fn(res, row, *args)
+        except Exception as err:  # reported in the page; the rest of the report goes on
+            problems.append(f"{row.get('key')}: {fn.__name__.lstrip('_')}: "
+                            f"{type(err).__name__}: {err}")
+            return None
+
+    worst = worst_rows(rows)
+    shown = [r for r in worst if res.log_path(r) is not None][:REPLAY_EPISODES]
+    blocks = [b for b in (safe(_replay, r, i) for i, r in enumerate(shown)) if b]
+    picks = _assisted_pick(rows)
+    figure, caption = None, "no assisted episode with a log"
+    for r in picks[:3]:
+        figure, caption = safe(_prediction_figure, r) or (None, "the figure failed (below)")
+        if figure is not None:
+            break
+    timelines = [tl for tl in (safe(_timeline, r) for r in picks[:TIMELINE_EPISODES * 2])
+                 if tl is not None][:TIMELINE_EPISODES]
+
     parts = [_header(res), "<h2>KPIs</h2>",
              '<p class="note">Rates with their 95% Wilson intervals in brackets and k/n; '
              "per class and over the whole battery (kpis.json).</p>", kpi_table(res.kpis)]
@@ -644,9 +741,6 @@ def render(res: BatteryResults) -> str:
                       "intervention, nuisance and prevented rates per class", "plot"))
 
     parts.append("<h2>Risk and confidence</h2>")
-    picks = _assisted_pick(rows)
-    timelines = [tl for tl in (_timeline(res, r) for r in picks[:TIMELINE_EPISODES * 2])
-                 if tl is not None][:TIMELINE_EPISODES]
     parts.append('<p class="note">The co-pilot\'s collision probability (predicted path; '
                  "dashed: the driver's input held), and the prediction's confidence, every "
                  "tick of the assisted episodes with the most interventions "
@@ -670,18 +764,10 @@ def render(res: BatteryResults) -> str:
                       "plot"))
 
     parts.append("<h2>Predicted and true trajectories</h2>")
-    figure, caption = None, "no assisted episode with a log"
-    for r in picks[:3]:
-        figure, caption = _prediction_figure(res, r)
-        if figure is not None:
-            break
     parts.append(_img(figure, "image/png", "predicted samples and true path", "plot"))
     parts.append(f'<p class="note">{caption}</p>')
 
     parts.append("<h2>Replay</h2>")
-    worst = worst_rows(rows)
-    with_log = [r for r in worst if res.log_path(r) is not None]
-    shown = with_log[:REPLAY_EPISODES]
     n_coll = sum(bool(r.get("collision")) for r in worst)
     left = n_coll - sum(bool(r.get("collision")) for r in shown)
     parts.append('<p class="note">The worst episodes (collisions first, then lowest min '
@@ -689,7 +775,6 @@ def render(res: BatteryResults) -> str:
                  "(grey: everywhere a road user drove in the episode; blue: the ego's path)."
                  + (f" {left} more collisions are listed in the table below." if left > 0
                     else "") + "</p>")
-    blocks = [b for b in (_replay(res, r, i) for i, r in enumerate(shown)) if b]
     parts += blocks or ['<p class="none">No episode logs to replay.</p>']
 
     parts.append("<h2>Worst episodes</h2>")
@@ -698,6 +783,9 @@ def render(res: BatteryResults) -> str:
     parts.append(worst_table(worst[:WORST_ROWS]))
     parts.append("<h2>Failed episodes</h2>")
     parts.append(failed_table(rows))
+    if problems:
+        parts.append("<h2>Report problems</h2><ul>"
+                     + "".join(f"<li><code>{esc(p)}</code></li>" for p in problems) + "</ul>")
 
     title = esc(f"Battery {res.battery.get('name') or res.out_dir.name}")
     return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"

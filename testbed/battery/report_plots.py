@@ -205,17 +205,18 @@ def prediction_panels(panels: Sequence[PredictionPanel], title: str) -> bytes | 
                 ax.add_patch(PatchPolygon(c, closed=True, fc="#bbbbbb", ec="#777777", lw=0.4))
         if len(p.samples_xy):
             ax.add_collection(LineCollection(list(p.samples_xy), colors="#1f5fbf", lw=0.6,
-                                             alpha=0.25, label="predicted samples"))
+                                             alpha=0.25, label="predicted samples", zorder=3))
         if len(p.mean_xy):
             ax.plot(p.mean_xy[:, 0], p.mean_xy[:, 1], color="#0b2f7a", lw=1.2, ls="--",
-                    label="predicted mean")
+                    label="predicted mean", zorder=4)
         if len(p.past_xy):
             ax.plot(p.past_xy[:, 0], p.past_xy[:, 1], color="#555555", lw=1.2, label="past")
-        ax.plot(p.true_xy[:, 0], p.true_xy[:, 1], color="#d62728", lw=1.8, label="true future")
+        ax.plot(p.true_xy[:, 0], p.true_xy[:, 1], color="#d62728", lw=1.8, label="true future",
+                zorder=5)
         e = p.ego
         ax.add_patch(PatchPolygon(box_corners(e.x_m, e.y_m, e.heading_rad, e.length_m,
                                               e.width_m), closed=True, fc="#f0a30a", ec="k",
-                                  lw=0.6))
+                                  lw=0.6, alpha=0.7, zorder=2))
         pts = [p.true_xy, p.past_xy, p.mean_xy.reshape(-1, 2)]
         allp = np.vstack([q for q in pts if len(q)] + [[[e.x_m, e.y_m]]])
         cx, cy = allp.mean(axis=0)
