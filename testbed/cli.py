@@ -247,7 +247,12 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 def _cmd_report(args: argparse.Namespace) -> int:
     from testbed.battery.report import write_report
 
-    print(f"report: {write_report(Path(args.dir))}")
+    page = write_report(Path(args.dir))
+    print(f"report: {page}")
+    if args.screenshot:
+        from testbed.battery.report import screenshot
+
+        print(f"screenshot: {screenshot(page, Path(args.screenshot))}")
     return 0
 
 
@@ -385,6 +390,8 @@ def build_parser() -> argparse.ArgumentParser:
     rep = sub.add_parser("report", help="(re)write a battery's self-contained HTML report "
                                         "DIR/report.html")
     rep.add_argument("dir", help="battery output folder (testbed battery ... --out DIR)")
+    rep.add_argument("--screenshot", default=None, metavar="PNG",
+                     help="also save a full-page screenshot taken in headless Chromium")
     rep.set_defaults(func=_cmd_report)
     return p
 

@@ -16,6 +16,7 @@ from report_cases import EVIL, build
 
 from testbed.battery import report
 from testbed.cli import main
+from testbed.errors import InputError
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -213,3 +214,11 @@ def test_a_damaged_log_costs_its_figure_not_the_page(tmp_path: Path) -> None:
     assert "<h2>Report problems</h2>" in page
     assert "k2-assisted: replay:" in page
     assert EVIL not in page
+
+
+def test_screenshot_without_chromium_is_bad_input(tmp_path: Path,
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("TESTBED_CHROMIUM", str(tmp_path / "no-such-browser"))
+    with pytest.raises(InputError, match="needs chromium"):
+        report.screenshot(tmp_path / "report.html", tmp_path / "shot.png")
+    assert not (tmp_path / "shot.png").exists()

@@ -10,19 +10,16 @@ them the test is skipped and says which is missing.
 from __future__ import annotations
 
 import importlib.util
-import os
-import shutil
 from pathlib import Path
 from typing import Any
 
 import pytest
 from report_cases import EVIL, build
 
-from testbed.battery.report import write_report
+from testbed.battery.report import CHROMIUM_ARGS, chromium_path, screenshot, write_report
 
-CHROMIUM = os.environ.get("TESTBED_CHROMIUM") or shutil.which("chromium") or "/usr/bin/chromium"
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+CHROMIUM = chromium_path() or "/usr/bin/chromium"
+ARGS = list(CHROMIUM_ARGS)
 
 _missing = [what for what, ok in (
     ("the chromium browser (apt-get install chromium)", Path(CHROMIUM).is_file()),
@@ -86,3 +83,10 @@ def test_report_in_chromium(report_path: Path, tmp_path: Path) -> None:
     outside = [u for u in requests if not u.startswith(("file://", "data:"))]
     assert outside == []
     assert (tmp_path / "report.png").stat().st_size > 10_000
+
+
+def test_screenshot(report_path: Path, tmp_path: Path) -> None:
+    """What ``testbed report DIR --screenshot PNG`` takes (the one under results/)."""
+    png = screenshot(report_path, tmp_path / "shot.png")
+    assert png.read_bytes().startswith(b"\x89PNG")
+    assert png.stat().st_size > 10_000

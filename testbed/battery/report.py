@@ -816,3 +816,61 @@ def write_report(out_dir: Path) -> Path:
         Path(tmp).unlink(missing_ok=True)
         raise
     return target
+
+
+#: Chromium flags of a headless, offline screenshot (no sandbox: CI runs as root).
+CHROMIUM_ARGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+                 "--no-first-run", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync")
+
+
+def chromium_path() -> str | None:
+    """The Chromium binary: ``$TESTBED_CHROMIUM``, else ``chromium`` on the PATH; None
+    when neither is an existing file."""
+    import shutil
+
+    env = os.environ.get("TESTBED_CHROMIUM")
+    if env:
+        return env if Path(env).is_file() else None
+    return shutil.which("chromium")
+
+
+def screenshot(page: Path, png: Path, *, width: int = 1300, full_page: bool = True) -> Path:
+    """A PNG of ``page`` as headless Chromium shows it (through ``playwright``, the
+    ``dev`` extra, driving the system's chromium; nothing is downloaded).
+
+    Raises:
+        InputError: chromium or playwright is missing, or the page logged an error or
+            has an image that did not load (the screenshot would show a broken page).
+    """
+    exe = chromium_path()
+    if exe is None:
+        raise InputError("--screenshot", "", "needs chromium (apt-get install chromium, or "
+                                             "set TESTBED_CHROMIUM)")
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        raise InputError("--screenshot", "", "needs the playwright package "
+                                             "(pip install -e '.[dev]')") from None
+    problems: list[str] = []
+    png = Path(png)
+    png.parent.mkdir(parents=True, exist_ok=True)
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=exe, args=list(CHROMIUM_ARGS))
+        try:
+            tab = browser.new_page(viewport={"width": width, "height": 900})
+            tab.on("console", lambda m: problems.append(f"console {m.type}: {m.text}")
+                   if m.type == "error" else None)
+            tab.on("pageerror", lambda e: problems.append(f"page error: {e}"))
+            tab.goto(Path(page).resolve().as_uri(), wait_until="load")
+            broken = tab.evaluate("() => Array.from(document.images).filter("
+                                  "i => !i.complete || i.naturalWidth === 0).length")
+            if broken:
+                problems.append(f"{broken} images did not load")
+            if not problems:
+                tab.screenshot(path=str(png), full_page=full_page)
+        finally:
+            browser.close()
+    if problems:
+        raise InputError(str(page), "", "; ".join(problems))
+    return png
