@@ -13,6 +13,7 @@ import multiprocessing as mp
 import os
 import platform
 import statistics
+import time
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -270,4 +271,53 @@ def run_predictor_bench(out: Path, model: Path | None = None, quick: bool = Fals
           f"while measuring: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores.\n")
     out.with_suffix(".md").write_text(md)
     print(md)
+    return result
+
+
+DEFAULT_BATTERY = Path(__file__).resolve().parent.parent / "scenarios" / "batteries" / \
+    "default.yaml"
+
+
+def run_battery_bench(out: Path, battery: Path | None = None, quick: bool = False
+                      ) -> dict[str, Any]:
+    """Battery throughput with 1 and 2 workers, and the parallel efficiency
+    ``T1 / (2 * T2)``: the same battery (the default one unless given) run twice into
+    temporary folders, without the report. ``quick``: only the first 4 episodes."""
+    import tempfile
+
+    from testbed.battery.runner import run_battery
+    from testbed.battery.spec import plan
+
+    battery = battery or DEFAULT_BATTERY
+    _, jobs = plan(battery)
+    only = tuple(f"{j.id}-{m}" for j in jobs for m in j.modes)[:4 if quick else None]
+    runs: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory(prefix="testbed-bench-battery-") as tmp:
+        for workers in (1, 2):
+            load = os.getloadavg()[0]
+            t0 = time.perf_counter()
+            res = run_battery(battery, Path(tmp) / f"w{workers}", workers=workers,
+                              only=only, report=False)
+            wall = time.perf_counter() - t0
+            runs[str(workers)] = {
+                "workers": workers, "wall_s": round(wall, 2), "episodes": len(res.rows),
+                "failed": sum(bool(r["failed"]) for r in res.rows),
+                "episodes_per_hour": round(3600 * len(res.rows) / wall, 1),
+                "load_average_1min_before": load}
+    t1, t2 = runs["1"]["wall_s"], runs["2"]["wall_s"]
+    result = {"machine": {"cpu": platform.processor() or platform.machine(),
+                          "cores": os.cpu_count(), "python": platform.python_version()},
+              "battery": str(battery), "quick": quick, "runs": runs,
+              "parallel_efficiency": round(t1 / (2 * t2), 4)}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp_out = out.with_suffix(".tmp")
+    tmp_out.write_text(json.dumps(result, indent=2) + "\n")
+    tmp_out.replace(out)
+    md = ["| workers | episodes | wall [s] | episodes per hour |", "|---|---|---|---|"]
+    md += [f"| {r['workers']} | {r['episodes']} | {r['wall_s']:.1f} | "
+           f"{r['episodes_per_hour']:.0f} |" for r in runs.values()]
+    md.append(f"\nParallel efficiency with 2 workers: {100 * result['parallel_efficiency']:.1f}"
+              f" % ({battery.name}, {os.cpu_count()} cores).")
+    out.with_suffix(".md").write_text("\n".join(md) + "\n")
+    print("\n".join(md))
     return result
