@@ -109,7 +109,7 @@ def test_sections_and_tables(page: str) -> None:
     assert re.search(r"100\.0% <span class=\"ci\">\[\d+\.\d–100\.0\]</span>", kpi)
     # worst table: the collision first, each row with its rerun command
     worst = page[page.index("<h2>Worst episodes</h2>"):page.index("<h2>Failed episodes</h2>")]
-    keys = re.findall(r"<td>\d+</td><td><code>([^<]+)</code>", worst)
+    keys = re.findall(r'<td>\d+</td><td class="key"><code>([^<]+)</code>', worst)
     assert keys[0] == "feedfacecafe-driver-only"
     assert keys[1:] == ["0123456789ab-assisted", "0123456789ab-driver-only"]  # by min TTC
     assert worst.count("testbed run ") == 3

@@ -582,16 +582,17 @@ def worst_table(rows: Sequence[dict[str, Any]]) -> str:
     for n, r in enumerate(rows, 1):
         cls = ' class="collision"' if r.get("collision") else ""
         body.append(
-            f"<tr{cls}><td>{n}</td><td><code>{esc(r.get('key'))}</code></td>"
+            f"<tr{cls}><td>{n}</td><td class=\"key\"><code>{esc(r.get('key'))}</code></td>"
             f"<td>{esc(r.get('class_name'))}</td><td>{esc(r.get('scenario'))}</td>"
             f"<td>{esc(r.get('mode'))}</td><td>{esc(r.get('seed'))}</td>"
             f"<td>{esc(r.get('outcome'))}</td><td>{_fmt_num(r.get('collision'))}</td>"
             f"<td>{_fmt_num(r.get('min_ttc_s'))}</td>"
-            f"<td>{_fmt_num(r.get('interventions'))}</td>"
-            f"<td class=\"cmd\"><code>{esc(r.get('rerun'))}</code></td></tr>")
-    return ('<div class="scroll"><table><thead><tr><th>#</th><th>key</th><th>class</th>'
-            '<th>scenario</th><th>mode</th><th>seed</th><th>outcome</th><th>collision</th>'
-            '<th>min TTC [s]</th><th>interventions</th><th>rerun</th></tr></thead><tbody>'
+            f"<td>{_fmt_num(r.get('interventions'))}</td></tr>"
+            f"<tr{cls}><td></td><td class=\"cmd\" colspan=\"9\">rerun: "
+            f"<code>{esc(r.get('rerun'))}</code></td></tr>")
+    return ('<div class="scroll"><table class="worst"><thead><tr><th>#</th><th>key</th>'
+            '<th>class</th><th>scenario</th><th>mode</th><th>seed</th><th>outcome</th>'
+            '<th>collision</th><th>min TTC [s]</th><th>interventions</th></tr></thead><tbody>'
             + "".join(body) + "</tbody></table></div>")
 
 
@@ -606,10 +607,11 @@ def failed_table(rows: Sequence[dict[str, Any]]) -> str:
                if detail else "")
         body.append(f"<tr><td><code>{esc(r.get('key'))}</code></td>"
                     f"<td>{esc(r.get('class_name'))}</td><td>{esc(r.get('mode'))}</td>"
-                    f"<td>{esc(r.get('seed'))}</td><td>{esc(r.get('error'))}{det}</td>"
-                    f"<td class=\"cmd\"><code>{esc(r.get('rerun'))}</code></td></tr>")
+                    f"<td>{esc(r.get('seed'))}</td><td>{esc(r.get('error'))}{det}"
+                    f"<div class=\"cmd\">rerun: <code>{esc(r.get('rerun'))}</code></div>"
+                    "</td></tr>")
     return ('<div class="scroll"><table><thead><tr><th>key</th><th>class</th><th>mode</th>'
-            '<th>seed</th><th>cause</th><th>rerun</th></tr></thead><tbody>'
+            '<th>seed</th><th>cause</th></tr></thead><tbody>'
             + "".join(body) + "</tbody></table></div>")
 
 
@@ -660,7 +662,10 @@ img.plot{max-width:100%;height:auto;display:block}
 .views img{height:176px;width:auto;image-rendering:auto;border:1px solid #ccc}
 .controls{display:flex;align-items:center;gap:10px;margin:6px 0}
 .controls .slider{width:340px}.controls .label{font-family:monospace;font-size:12px}
-td.cmd{max-width:460px}pre{white-space:pre-wrap;font-size:11px;max-height:260px;overflow:auto}
+td.cmd,div.cmd{color:#555;font-size:12px;border-top:none}td.key code{white-space:nowrap}
+table.worst tr:nth-child(4n+1) td,table.worst tr:nth-child(4n+2) td{background:#fafafa}
+table.worst tr.collision td{background:#fdecec}table.worst td.cmd{padding-top:0}
+pre{white-space:pre-wrap;font-size:11px;max-height:260px;overflow:auto}
 """
 
 _JS = """

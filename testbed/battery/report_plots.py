@@ -217,10 +217,15 @@ def prediction_panels(panels: Sequence[PredictionPanel], title: str) -> bytes | 
         ax.add_patch(PatchPolygon(box_corners(e.x_m, e.y_m, e.heading_rad, e.length_m,
                                               e.width_m), closed=True, fc="#f0a30a", ec="k",
                                   lw=0.6, alpha=0.7, zorder=2))
-        pts = [p.true_xy, p.past_xy, p.mean_xy.reshape(-1, 2)]
+        # framed on what is predicted: the true future, the mean and most samples
+        pts = [p.true_xy, p.mean_xy.reshape(-1, 2)]
+        if len(p.samples_xy):
+            end = p.samples_xy[:, -1]
+            lo, hi = np.percentile(end, [10, 90], axis=0)
+            pts.append(np.vstack([lo, hi]))
         allp = np.vstack([q for q in pts if len(q)] + [[[e.x_m, e.y_m]]])
-        cx, cy = allp.mean(axis=0)
-        half = max(12.0, 0.6 * float(np.ptp(allp, axis=0).max()) + 4.0)
+        cx, cy = 0.5 * (allp.min(axis=0) + allp.max(axis=0))
+        half = max(6.0, 0.55 * float(np.ptp(allp, axis=0).max()) + 2.0)
         ax.set_xlim(cx - half, cx + half)
         ax.set_ylim(cy - half, cy + half)
         ax.set_aspect("equal")
