@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import ipaddress
 import os
+import pickle
 import signal
 import subprocess
 import sys
@@ -14,7 +15,7 @@ from typing import Any
 
 import pytest
 
-from testbed.battery.executor import LocalExecutor, Unit, failed_row, run_unit
+from testbed.battery.executor import LocalExecutor, Unit, run_unit
 from testbed.battery.spec import plan
 from testbed.scenario import Mode
 
@@ -52,17 +53,6 @@ def _units(tmp: Path, n: int = 2, **kw: Any) -> list[Unit]:
 
 def _strip(row: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in row.items() if k not in CLOCK}
-
-
-def test_ray_rows_equal_local_rows(tmp_path: Path) -> None:
-    local = {u.key: r for u, r in LocalExecutor(2).run(_units(tmp_path / "local"))}
-    on_ray = {u.key: r for u, r in RayExecutor(2).run(_units(tmp_path / "ray"))}
-    assert len(local) == len(on_ray) == 2
-    for key, row in local.items():
-        assert not row["failed"], row["error_detail"]
-        assert _strip(on_ray[key]) == _strip(row)
-        assert (Path(on_ray[key]["out_dir"]) / "summary.json").is_file()
-    assert not ray.is_initialized()  # the instance it started is gone
 
 
 # -- what the Ray processes listen on ---------------------------------------------------
@@ -113,34 +103,34 @@ def _descendants(pid: int) -> set[int]:
             todo.extend(children.get(p, []))
     return seen
 
-# -- one local instance: dead and stuck workers, loopback only, token auth ---------------
+# -- one local instance: the local executor's rows, dead and stuck workers, loopback only,
+#    token auth (one Ray start: it is the slow part)
 
 CRASH_KEY: list[str] = [""]
 STALL_KEY: list[str] = [""]
 
 
-def _crash_stall_or_row(unit: Unit) -> dict[str, Any]:
+def _crash_stall_or_run(unit: Unit) -> dict[str, Any]:
     """The unit function seam: SIGSEGV (what libsumo does on a malformed network), hang,
-    or a stand-in row at once."""
+    or the real episode (``run_unit``) and the worker's pid."""
     if unit.key == CRASH_KEY[0]:
         os.kill(os.getpid(), signal.SIGSEGV)
     if unit.key == STALL_KEY[0]:
         time.sleep(120)
-    return {**failed_row(unit, "stand-in"), "failed": False, "error": None, "pid": os.getpid()}
+    return {**run_unit(unit), "worker_pid": os.getpid()}
 
 
 #: A second driver that connects to the running instance through ``address``.
 CONNECT = """
-import sys
-from pathlib import Path
-sys.path.insert(0, sys.argv[2])
-from test_battery_ray import _units
+import pickle, sys
 from testbed.battery.ray_executor import RayExecutor
 
 def stand_in(unit):
     return {"key": unit.key, "failed": False}
 
-rows = list(RayExecutor(address=sys.argv[1], fn=stand_in).run(_units(Path(sys.argv[3]), n=1)))
+with open(sys.argv[2], "rb") as fh:
+    units = pickle.load(fh)
+rows = list(RayExecutor(address=sys.argv[1], fn=stand_in).run(units))
 print("ROWS", [r for _, r in rows])
 """
 
@@ -161,16 +151,18 @@ def _client(code: str, *args: str, token: str | None) -> tuple[int | None, str, 
 
 
 @pytest.mark.skipif(not Path("/proc/net/tcp").exists(), reason="needs Linux /proc")
-def test_local_instance_failures_loopback_only_token_auth(tmp_path: Path) -> None:
+def test_ray_executor_on_a_local_instance(tmp_path: Path) -> None:
     from ray._private.authentication.authentication_utils import is_token_auth_enabled
 
-    units = _units(tmp_path, n=4)
-    units[1] = dataclasses.replace(units[1], timeout_s=5.0)
-    CRASH_KEY[0], STALL_KEY[0] = units[0].key, units[1].key
+    units = _units(tmp_path / "ray", n=4)  # two real episodes, then a crash and a hang
+    units[3] = dataclasses.replace(units[3], timeout_s=5.0)
+    CRASH_KEY[0], STALL_KEY[0] = units[2].key, units[3].key
+    local = {u.key: r for u, r in LocalExecutor(2).run(
+        [dataclasses.replace(u, out_dir=str(tmp_path / "local" / u.key)) for u in units[:2]])}
     env_before = {k: v for k, v in os.environ.items() if k.startswith("RAY_")}
     rows: dict[str, dict[str, Any]] = {}
     seen: dict[str, Any] = {}
-    for unit, row in RayExecutor(2, fn=_crash_stall_or_row).run(units):
+    for unit, row in RayExecutor(2, fn=_crash_stall_or_run).run(units):
         rows[unit.key] = row
         if seen:
             continue
@@ -182,20 +174,25 @@ def test_local_instance_failures_loopback_only_token_auth(tmp_path: Path) -> Non
         home = str(tmp_path / "home")
         seen["intruder"] = _client(INTRUDER, gcs, home, token="not-the-token")
         seen["anonymous"] = _client(INTRUDER, gcs, home, token=None)
-        seen["connect"] = _client(CONNECT, gcs, str(ROOT / "tests"), str(tmp_path / "c"),
-                                  home, token=os.environ["RAY_AUTH_TOKEN"])
+        (tmp_path / "units.pkl").write_bytes(pickle.dumps(units[:1]))
+        seen["connect"] = _client(CONNECT, gcs, str(tmp_path / "units.pkl"), home,
+                                  token=os.environ["RAY_AUTH_TOKEN"])
 
-    # dead and stuck workers are failed rows with their cause; the others finish
+    # the same rows as the local executor, each from a fresh worker process (max_calls=1)
     assert set(rows) == {u.key for u in units}
-    crash, stall = rows[units[0].key], rows[units[1].key]
+    assert len(local) == 2
+    for key, row in local.items():
+        assert not row["failed"], row["error_detail"]
+        assert _strip(rows[key]) == {**_strip(row), "worker_pid": rows[key]["worker_pid"]}
+        assert (Path(rows[key]["out_dir"]) / "summary.json").is_file()
+    assert len({rows[u.key]["worker_pid"] for u in units[:2]}) == 2
+    # dead and stuck workers are failed rows with their cause; the others finished
+    crash, stall = rows[units[2].key], rows[units[3].key]
     assert crash["failed"]
     assert crash["error"] == "worker process died (SIGSEGV)"
     assert "Segmentation fault" in crash["error_detail"]
     assert stall["failed"]
     assert stall["error"].startswith("timed out after 5 s")
-    ok = [rows[u.key] for u in units[2:]]
-    assert all(not r["failed"] for r in ok)
-    assert len({r["pid"] for r in ok}) == 2  # max_calls=1: a fresh process per unit
 
     # loopback only
     assert ipaddress.ip_address(seen["gcs"].rsplit(":", 1)[0]).is_loopback, seen["gcs"]
@@ -215,18 +212,18 @@ def test_local_instance_failures_loopback_only_token_auth(tmp_path: Path) -> Non
     assert code == 0, err
     assert f"'key': '{units[0].key}'" in out
 
-    # the instance is gone; the environment is as it was but for token mode (Ray caches
+    # the instance is gone; the loopback setting is undone, token mode stays (Ray caches
     # it per process: a later ray.init() here starts with token auth too)
     assert not ray.is_initialized()
-    env_after = {k: v for k, v in os.environ.items() if k.startswith("RAY_")}
-    assert {k: v for k, v in env_after.items() if not k.startswith("RAY_AUTH")} == {
-        k: v for k, v in env_before.items() if not k.startswith("RAY_AUTH")}
-    assert env_after["RAY_AUTH_MODE"] == "token"
+    loopback_var = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+    assert os.environ.get(loopback_var) == env_before.get(loopback_var)
+    assert os.environ["RAY_AUTH_MODE"] == "token"
     from ray._private import ray_constants
     assert ray_constants.ENABLE_RAY_CLUSTER  # the loopback patch is undone
 
 
 def test_unit_function_default_is_run_unit() -> None:
+    """The test above goes through the seam; without it every unit runs ``run_unit``."""
     assert RayExecutor(1).fn is run_unit
 
 

@@ -177,6 +177,7 @@ class RayExecutor:
         # starts read the variable.
         env.set("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
         env.patch(ray_constants, "ENABLE_RAY_CLUSTER", False)
+        os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # a private instance
         slots = self.workers or os.cpu_count() or 1
         ray.init(num_cpus=slots, num_gpus=0, include_dashboard=False, log_to_driver=False,
                  logging_level=logging.WARNING, _node_ip_address="127.0.0.1",
