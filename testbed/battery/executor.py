@@ -25,7 +25,7 @@ import sys
 import tempfile
 import time
 import traceback
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
 from pathlib import Path
@@ -149,7 +149,8 @@ class Executor(Protocol):
     def run(self, units: Sequence[Unit]) -> Iterator[tuple[Unit, dict[str, Any]]]: ...
 
 
-def _child(unit: Unit, conn: Connection, stderr_path: str) -> None:
+def _child(unit: Unit, conn: Connection, stderr_path: str,
+           fn: Callable[[Unit], dict[str, Any]]) -> None:
     """Worker process body: stderr to a file (the parent reads its tail on a crash)."""
     fd = os.open(stderr_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
     os.dup2(fd, 2)
@@ -158,8 +159,8 @@ def _child(unit: Unit, conn: Connection, stderr_path: str) -> None:
     # failed row's detail says where it died.
     faulthandler.enable(sys.stderr)
     try:
-        row = run_unit(unit)
-    except BaseException as exc:  # anything that escapes run_unit
+        row = fn(unit)
+    except BaseException as exc:  # anything that escapes fn
         row = failed_row(unit, f"{type(exc).__name__}: {exc}", traceback.format_exc())
     conn.send(row)
     conn.close()
@@ -195,12 +196,17 @@ class _Running:
 
 
 class LocalExecutor:
-    """A fresh process per unit, at most ``workers`` at a time (see the module doc)."""
+    """A fresh process per unit, at most ``workers`` at a time (see the module doc).
 
-    def __init__(self, workers: int = 1) -> None:
+    ``fn`` runs one unit in the worker (default :func:`run_unit`; e.g. a user policy's
+    episode function), returning its row; anything it raises becomes a failed row."""
+
+    def __init__(self, workers: int = 1, *,
+                 fn: Callable[[Unit], dict[str, Any]] = run_unit) -> None:
         if workers < 1:
             raise ValueError(f"workers must be >= 1, got {workers}")
         self.workers = workers
+        self.fn = fn
         methods = mp.get_all_start_methods()
         # fork: a worker starts in milliseconds with the parent's imports; the parent runs
         # no simulation and holds no threads that matter (libsumo is never started here).
@@ -216,7 +222,7 @@ class LocalExecutor:
                         unit = pending.pop()
                         r_conn, w_conn = self._ctx.Pipe(duplex=False)
                         err = os.path.join(tmp, f"{unit.key}.stderr")
-                        proc = self._ctx.Process(target=_child, args=(unit, w_conn, err),
+                        proc = self._ctx.Process(target=_child, args=(unit, w_conn, err, self.fn),
                                                  name=f"testbed-{unit.key}", daemon=True)
                         proc.start()
                         w_conn.close()
