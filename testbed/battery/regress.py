@@ -25,8 +25,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,6 +33,7 @@ from scipy.stats import fisher_exact
 
 from testbed.battery.kpis import RATES, TIMING_KPIS
 from testbed.errors import InputError
+from testbed.fileio import write_atomic
 
 BASELINE_VERSION = 1
 #: The direction in which each rate KPI gets worse: "up", "down" or "both".
@@ -104,12 +103,7 @@ def write_baseline(out: Path, baseline: Path) -> dict[str, Any]:
     """``--update``: the baseline from the battery folder (written atomically)."""
     doc = current_of(out)
     baseline.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=baseline.parent, prefix=f".{baseline.name}.")
-    with os.fdopen(fd, "w") as fh:
-        fh.write(json.dumps(doc, indent=2) + "\n")
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, baseline)
+    write_atomic(baseline, json.dumps(doc, indent=2) + "\n")
     return doc
 
 

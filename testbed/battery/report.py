@@ -37,7 +37,6 @@ import html
 import json
 import math
 import os
-import tempfile
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,6 +46,7 @@ import numpy as np
 
 from testbed.battery import report_plots as plots
 from testbed.errors import InputError
+from testbed.fileio import write_atomic
 
 REPORT_NAME = "report.html"
 
@@ -809,17 +809,7 @@ def write_report(out_dir: Path) -> Path:
     out_dir = Path(out_dir)
     page = render(load_results(out_dir))
     target = out_dir / REPORT_NAME
-    fd, tmp = tempfile.mkstemp(prefix=f".{REPORT_NAME}.", suffix=".tmp", dir=out_dir)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(page)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_atomic(target, page)
     return target
 
 

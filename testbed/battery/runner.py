@@ -27,7 +27,6 @@ import os
 import shlex
 import shutil
 import sys
-import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,6 +42,7 @@ from testbed.battery.kpis import battery_kpis
 from testbed.battery.regress import code_sha256
 from testbed.battery.spec import Battery, EpisodeJob, plan
 from testbed.errors import InputError
+from testbed.fileio import write_atomic
 
 EPISODES_DIR = "episodes"
 ROW = "row.json"
@@ -83,19 +83,6 @@ class BatteryResult:
 
 def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".partial")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _check_model(model: Path | None, source: str) -> None:
@@ -174,7 +161,7 @@ def read_row(unit_dir: Path) -> dict[str, Any] | None:
 def _store_row(unit: Unit, row: dict[str, Any]) -> None:
     d = Path(unit.out_dir)
     d.mkdir(parents=True, exist_ok=True)
-    _write_atomic(d / ROW, json.dumps(row, indent=1, sort_keys=True) + "\n")
+    write_atomic(d / ROW, json.dumps(row, indent=1, sort_keys=True) + "\n")
 
 
 def _table(rows: list[dict[str, Any]], schema: pa.Schema) -> pa.Table:
@@ -213,7 +200,7 @@ def consolidate(out: Path, units: list[Unit], head: dict[str, Any]
     doc = {"battery": head["name"], "source": head["source"], "sha256": head["sha256"],
            "model": head["model"], "model_sha256": head["model_sha256"],
            "testbed": head["testbed"], **k}
-    _write_atomic(out / "kpis.json", json.dumps(doc, indent=2) + "\n")
+    write_atomic(out / "kpis.json", json.dumps(doc, indent=2) + "\n")
     return rows, doc
 
 
@@ -287,7 +274,7 @@ def run_battery(path: str | Path, out: str | Path, *, workers: int = 1,
     _claim(out, head, resume)
     (out / EPISODES_DIR).mkdir(parents=True, exist_ok=True)
     if not (out / HEAD).is_file():
-        _write_atomic(out / HEAD, json.dumps(head, indent=2) + "\n")
+        write_atomic(out / HEAD, json.dumps(head, indent=2) + "\n")
     done = {u.key: r for u in units if (r := read_row(Path(u.out_dir))) is not None}
     todo = [u for u in units if u.key not in done]
     for u in todo:  # half-written folders of units that were in flight when killed

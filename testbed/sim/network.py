@@ -31,6 +31,7 @@ from typing import IO
 import yaml
 
 from testbed.errors import InputError, SimulationError
+from testbed.fileio import write_atomic
 from testbed.scenario import LIBRARY_DIR, SignalConfig
 
 #: Bump when the post-processing below changes, so old cache entries are not reused.
@@ -270,21 +271,6 @@ def _default_cache_dir() -> Path:
     return Path(env) / "networks" if env else Path.home() / ".cache" / "testbed" / "networks"
 
 
-def _write_atomic(path: Path, data: bytes) -> None:
-    # Temp file in the same folder, then rename: readers see the old state or the whole
-    # new file, and two processes racing on the same (identical) file are both fine.
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def build_library_network(name: str, signals: SignalConfig,
                           cache_dir: Path | None = None) -> BuiltNetwork:
     """Build (or reuse from the cache) the library network ``name``.
@@ -347,7 +333,7 @@ def build_library_network(name: str, signals: SignalConfig,
         if spec.signalised:
             data = _set_durations(data, signals)
         _check_built(data, spec, src)
-        _write_atomic(net_file, data)
+        write_atomic(net_file, data)
     return built
 
 
