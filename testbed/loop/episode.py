@@ -14,7 +14,6 @@ import dataclasses
 import hashlib
 import math
 import platform
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -24,18 +23,16 @@ import testbed
 from testbed.datatypes import (
     AppliedControl,
     DriverInput,
-    Outcome,
     SensorFrame,
     TickRecord,
     WorldState,
 )
-from testbed.drivers import MODELS
-from testbed.logs.writer import TOPIC_META, TOPIC_METRICS, TOPIC_SUMMARY, EpisodeLogWriter
+from testbed.logs.writer import TOPIC_METRICS, TOPIC_SUMMARY, EpisodeLogWriter
 from testbed.loop.setup import EpisodeSetup
 from testbed.sensors.suite import SensorSuite
 from testbed.sim.base import World
-from testbed.sim.dynamics import DEFAULT_VEHICLE, powertrain
-from testbed.sim.geometry import TTC_HORIZON_S, boxes_overlap, time_to_collision
+from testbed.sim.dynamics import DEFAULT_VEHICLE
+from testbed.sim.geometry import boxes_overlap, time_to_collision
 
 #: A driver is "in a hazardous episode" below this time-to-collision (and on collision).
 HAZARD_TTC_S = 1.0
@@ -217,122 +214,14 @@ def run_episode(setup: EpisodeSetup, copilot: CoPilot | None = None,
             from testbed.loop.assist import make_copilot
 
             copilot = make_copilot(setup)
-        result = _run(setup, copilot, log)
+        from testbed.loop.stepper import Stepper
+
+        with Stepper(setup, copilot, log) as stepper:
+            stepper.reset()
+            while not stepper.done:
+                stepper.step()
+        result = stepper.result()
         if log is not None:
             log.write_json(TOPIC_SUMMARY, result.ticks[-1].time_s if result.ticks else 0.0,
                            result.summary)
         return result
-
-
-def _run(setup: EpisodeSetup, copilot: CoPilot, log: EpisodeLogWriter | None
-         ) -> EpisodeResult:
-    scenario = setup.scenario
-    world_rng, driver_rng, sensor_rng = _rngs(setup.seed)
-    world = setup.make_world(world_rng)
-    sensors = make_sensors(setup, sensor_rng, world)
-    driver = MODELS.get("human")(setup.driver, setup.route, driver_rng, scenario.step_s)
-    vp = DEFAULT_VEHICLE
-    ticks: list[TickRecord] = []
-    others_trace: dict[str, list[tuple[float, float]]] = {}
-    outcome = Outcome.TIMEOUT
-    collision_with: str | None = None
-    min_ttc = math.inf
-    distance = 0.0
-    eyes_off_ticks = 0
-    n_ticks = int(round(scenario.duration_s / scenario.step_s))
-    every = max(1, int(round(_TRACE_EVERY_S / scenario.step_s)))
-    path = setup.route.path
-    seg = 0
-    timing = dict.fromkeys(("reset", "driver", "sensors", "copilot", "world", "metrics",
-                            "log"), 0.0)
-    per_tick: list[tuple[float, ...]] = []
-    clock = time.perf_counter
-    copilot.reset()
-    with world:
-        t0 = clock()
-        state = world.reset()
-        timing["reset"] = clock() - t0
-        ttc = _ttc(state)
-        for k in range(n_ticks):
-            t0 = clock()
-            inp = driver.act(state)
-            eyes_off_ticks += not driver.eyes_on_road
-            raw = powertrain(inp, state.ego.speed_mps, vp)
-            ts = clock()
-            frame = sensors.measure(state, inp)
-            t1 = clock()
-            copilot.observe(frame)
-            control = copilot.correct(state, inp, raw)
-            t2 = clock()
-            if log is not None:
-                if k == 0:
-                    log.write_json(TOPIC_META, state.time_s, episode_meta(setup))
-                _log_tick(log, state, inp, control, frame, driver.eyes_on_road, ttc,
-                          copilot.log_records())
-            tl = clock()
-            prev = state.ego
-            state = world.step(control)
-            t3 = clock()
-            distance += math.hypot(state.ego.x_m - prev.x_m, state.ego.y_m - prev.y_m)
-            ttc = _ttc(state)
-            min_ttc = min(min_ttc, ttc)
-            ticks.append(TickRecord(state.time_s, state.ego, inp, control, ttc,
-                                    len(state.others),
-                                    {"s_m": driver.s_m, "lateral_m": driver.lateral_m,
-                                     "eyes_on_road": float(driver.eyes_on_road)}))
-            if k % every == 0:
-                for j, vid in enumerate(state.others.ids):
-                    others_trace.setdefault(vid, []).append(
-                        (float(state.others.xy_m[j, 0]), float(state.others.xy_m[j, 1])))
-            collision_with = _collision(state)
-            if collision_with is not None:
-                outcome = Outcome.COLLISION
-                break
-            if not setup.route.on_road(state.ego.x_m, state.ego.y_m):
-                outcome = Outcome.OFFROAD
-                break
-            s, _, seg = path.project(state.ego.x_m, state.ego.y_m, seg - 2, seg + 40)
-            done = s + 0.5 * state.ego.length_m >= setup.route.goal_s
-            t4 = clock()
-            timing["driver"] += ts - t0
-            timing["sensors"] += t1 - ts
-            timing["copilot"] += t2 - t1
-            timing["log"] += tl - t2
-            timing["world"] += t3 - tl
-            timing["metrics"] += t4 - t3
-            per_tick.append((ts - t0, t1 - ts, t2 - t1, t3 - tl, t4 - t3))
-            if done:
-                outcome = Outcome.GOAL
-                break
-        warmup = world.warmup_s if hasattr(world, "warmup_s") else 0.0
-    timing.update(getattr(world, "timing", {}))
-    timing["ticks"] = float(len(ticks))
-    duration = ticks[-1].time_s if ticks else 0.0
-    collision = outcome == Outcome.COLLISION
-    summary: dict[str, object] = {
-        "scenario": scenario.name,
-        "seed": setup.seed,
-        "backend": str(scenario.backend),
-        "mode": str(setup.mode),
-        "driver_profile": scenario.driver.profile,
-        "intersection": setup.network.name,
-        "manoeuvre": str(setup.route.manoeuvre),
-        "outcome": str(outcome),
-        "collision": collision,
-        "collision_with": collision_with,
-        # null: no conflict within the TTC horizon at any tick
-        "min_ttc_s": None if math.isinf(min_ttc) else round(min_ttc, 3),
-        "ttc_horizon_s": TTC_HORIZON_S,
-        "hazardous": collision or min_ttc < HAZARD_TTC_S,
-        "duration_s": round(duration, 3),
-        "distance_m": round(distance, 3),
-        "ticks": len(ticks),
-        "step_s": scenario.step_s,
-        "warmup_s": round(float(warmup), 3),
-        "eyes_off_road_s": round(eyes_off_ticks * scenario.step_s, 3),
-        **copilot.summary(),
-        "versions": _versions(str(scenario.backend)),
-    }
-    result = EpisodeResult(summary, ticks, others_trace, state, timing, per_tick)
-    result.copilot_timing = copilot.timing()
-    return result
