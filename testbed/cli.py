@@ -82,8 +82,19 @@ def _cmd_paired_eval(args: argparse.Namespace) -> int:
             raise InputError(s, "", "scenario file not found")
     if args.seeds < 1 or args.workers < 1:
         raise InputError("--seeds/--workers", "", "must be >= 1")
+    assistance = None
+    if args.model:
+        from testbed.predict.model import TrajectoryModel
+
+        model = Path(args.model).resolve()
+        if not model.is_file():
+            raise InputError("--model", "", f"model file not found: {model}")
+        TrajectoryModel.load(model)  # a wrong or corrupt file: InputError naming it
+        assistance = {"model": str(model)}
+    # The trained predictor reads the cameras; the odometry stand-in does not.
     result = paired_eval(args.scenarios, args.profile, args.seeds, args.workers,
-                         Path(args.out), name=args.name, cameras=args.cameras)
+                         Path(args.out), name=args.name,
+                         cameras=args.cameras or bool(args.model), assistance=assistance)
     print(table_md(result))
     return 0
 
@@ -110,6 +121,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         run_battery_bench(Path(args.out), Path(args.battery_file) if args.battery_file
                           else None, quick=args.quick)
         return 0
+    if args.envs:
+        from testbed.envs.bench import run_env_bench
+
+        run_env_bench(Path(args.out), quick=args.quick)
+        return 0
     if args.predictor:
         from testbed.bench import run_predictor_bench
 
@@ -117,6 +133,17 @@ def _cmd_bench(args: argparse.Namespace) -> int:
                             quick=args.quick)
         return 0
     run_bench(Path(args.out), quick=args.quick)
+    return 0
+
+
+def _cmd_policy(args: argparse.Namespace) -> int:
+    from testbed.battery.runner import print_summary
+    from testbed.envs.battery import load_policy, run_policy_battery
+
+    policy = load_policy(args.policy)
+    print_summary(run_policy_battery(
+        Path(args.battery), policy, Path(args.out), label=args.label or args.policy,
+        observation=args.observation, model=Path(args.model) if args.model else None))
     return 0
 
 
@@ -281,6 +308,17 @@ def build_parser() -> argparse.ArgumentParser:
     cal.add_argument("--workers", type=int, default=2)
     cal.add_argument("--out", required=True, help="output directory")
     cal.set_defaults(func=_cmd_calibrate)
+    pol = sub.add_parser("policy", help="a driving policy through a battery (same files "
+                                        "and KPIs as testbed battery)")
+    pol.add_argument("battery", help="battery YAML file")
+    pol.add_argument("--policy", required=True,
+                     help="module:callable (obs -> action), module:factory() or an SB3 "
+                          "PPO .zip")
+    pol.add_argument("--out", required=True, help="output directory (new or empty)")
+    pol.add_argument("--observation", choices=["flat", "dict"], default="flat")
+    pol.add_argument("--label", default=None, help="the policy's name in the results")
+    pol.add_argument("--model", default=None, help="predictor file of the co-pilot")
+    pol.set_defaults(func=_cmd_policy)
     bench = sub.add_parser("bench", help="measure closed-loop speed against raw libsumo")
     bench.add_argument("--out", required=True, help="output JSON file")
     bench.add_argument("--quick", action="store_true", help="a short run (smoke test)")
@@ -296,6 +334,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="battery for --battery (default: the default battery)")
     bench.add_argument("--mpc", action="store_true",
                        help="measure the MPC solvers on recorded driver-only ticks instead")
+    bench.add_argument("--envs", action="store_true",
+                       help="gymnasium environment steps/s per backend, with and without "
+                            "cameras, against raw highway-env intersection-v2")
     bench.add_argument("--max-ticks", type=int, default=400,
                        help="recorded ticks solved per configuration (--mpc)")
     bench.set_defaults(func=_cmd_bench)
@@ -306,6 +347,9 @@ def build_parser() -> argparse.ArgumentParser:
     pe.add_argument("--seeds", type=int, default=20, help="seeds 0..N-1 per scenario")
     pe.add_argument("--workers", type=int, default=2)
     pe.add_argument("--cameras", action="store_true", help="render the cameras too")
+    pe.add_argument("--model", default=None,
+                    help="trained predictor for the co-pilot (turns the cameras on; "
+                         "default: the odometry stand-in)")
     pe.add_argument("--name", default=None, help="output name (default paired_PROFILE)")
     pe.add_argument("--out", required=True, help="output directory")
     pe.set_defaults(func=_cmd_paired_eval)

@@ -114,7 +114,7 @@ def test_assisted_summary_has_the_copilot_figures(assisted_runs: tuple[Path, Pat
     assert (s["interventions"] > 0) == (s["intervention_s"] > 0)
     assert "p50_ms" not in json.dumps(s)  # wall clock stays out of the summary
     t = json.loads((assisted_runs[0] / "timing.json").read_text())
-    assert set(t["mpc"]) == {"solves", "p50_ms", "p99_ms", "max_ms", "mean_ms"}
+    assert set(t["mpc"]) == {"solves", "p50_ms", "p99_ms", "max_ms", "mean_ms", "solve_ms"}
     assert t["mpc"]["solves"] == s["mpc"]["solves"]
     assert t["stage_ms"]["copilot"] > 0
 

@@ -21,6 +21,7 @@ from testbed.control.fallback import (
 )
 from testbed.control.gate import DEFAULT_GATE, Gate, GateConfig
 from testbed.control.motion import (
+    ConstantTurnRate,
     ConstantVelocity,
     OdometryPredictor,
     UserForecast,
@@ -57,6 +58,7 @@ __all__ = [
     "QP_PIQP_RTI",
     "QP_QRQP",
     "CoPilotConfig",
+    "ConstantTurnRate",
     "ConstantVelocity",
     "Corridor",
     "FallbackConfig",

@@ -27,7 +27,7 @@ from testbed.control.fallback import (
     shifted_plan,
 )
 from testbed.control.gate import DEFAULT_GATE, Gate, GateConfig
-from testbed.control.motion import ConstantVelocity, OdometryPredictor, UserMotion
+from testbed.control.motion import ConstantTurnRate, OdometryPredictor, UserMotion
 from testbed.control.mpc import DEFAULT_MPC, QP_PIQP, Mpc, MpcConfig, SolverConfig
 from testbed.control.risk import DEFAULT_RISK, RiskConfig, RiskMonitor
 from testbed.control.scoring import PredictionScorer
@@ -100,7 +100,8 @@ class ParallelAutonomy(CoPilot):
         vehicle: the ego's dynamics and bounds.
         corridor: the route's corridor (``Corridor.from_route(setup.route)``), or None.
         predictor: the ego's trajectory predictor (odometry stand-in by default).
-        motion: the other road users' motion model (constant velocity by default).
+        motion: the other road users' motion model (constant turn rate and velocity by
+            default; ``testbed.control.motion``).
         predictor_label: which predictor this is, for the episode summary.
     """
 
@@ -108,7 +109,7 @@ class ParallelAutonomy(CoPilot):
     vehicle: VehicleParams = DEFAULT_VEHICLE
     corridor: Corridor | None = None
     predictor: Predictor | OdometryPredictor = field(default_factory=OdometryPredictor)
-    motion: UserMotion = field(default_factory=ConstantVelocity)
+    motion: UserMotion = field(default_factory=ConstantTurnRate)
     predictor_label: str = "odometry-ctrv"
     decisions: list[Decision] = field(default_factory=list, init=False)
     interventions: list[Intervention] = field(default_factory=list, init=False)
@@ -128,6 +129,9 @@ class ParallelAutonomy(CoPilot):
         """A new episode (the MPC stays built)."""
         self.gate.reset()
         self.mpc.reset()
+        reset = getattr(self.motion, "reset", None)
+        if reset is not None:
+            reset()
         self.decisions.clear()
         self.interventions.clear()
         self._frame, self._prev, self._plan, self._plan_age = None, None, None, 0

@@ -9,7 +9,7 @@ control stack must not.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -161,6 +161,71 @@ class ConstantVelocity:
         future = xy[:, None, :] + (speed[:, None] * t[None, :])[..., None] * direction[:, None]
         return UserForecast(tuple(users.ids[i] for i in keep.tolist()), future,
                             np.repeat(heading[:, None], len(t), axis=1), length, width)
+
+
+@dataclass
+class ConstantTurnRate:
+    """Every road user keeps its speed and its turn rate (constant turn rate and velocity,
+    CTRV): the turn rate is its heading change over the last tick, so a car circulating
+    in a roundabout or half-way through a turn is forecast along its curve, where the
+    constant-velocity model sends it straight along the tangent into lanes it never
+    takes. The total heading change over the forecast is capped at ``max_turn_rad``
+    (a turn ends), the turn rate at ``max_yaw_rate_radps``; a user seen for the first
+    time, or after a gap longer than ``max_gap_s``, gets turn rate 0.
+
+    Stateful: :meth:`observe` takes each tick's road users (once per tick; further calls
+    at the same time are ignored), :meth:`reset` starts a new episode.
+    """
+
+    max_yaw_rate_radps: float = 0.8
+    max_turn_rad: float = math.pi / 2
+    max_gap_s: float = 0.5
+    _time: float | None = None
+    _heading: dict[str, tuple[float, float]] = field(default_factory=dict)
+    _yaw: dict[str, float] = field(default_factory=dict)
+
+    def reset(self) -> None:
+        self._time = None
+        self._heading.clear()
+        self._yaw.clear()
+
+    def observe(self, time_s: float, users: RoadUsers) -> None:
+        """Update the turn rates from this tick's headings."""
+        if self._time is not None and time_s == self._time:
+            return
+        self._time = time_s
+        yaw: dict[str, float] = {}
+        seen: dict[str, tuple[float, float]] = {}
+        for uid, h in zip(users.ids, users.heading_rad.tolist(), strict=True):
+            if not math.isfinite(h):
+                continue
+            prev = self._heading.get(uid)
+            if prev is not None and 0.0 < time_s - prev[0] <= self.max_gap_s:
+                dh = math.remainder(h - prev[1], 2.0 * math.pi)
+                w = dh / (time_s - prev[0])
+                yaw[uid] = min(max(w, -self.max_yaw_rate_radps), self.max_yaw_rate_radps)
+            seen[uid] = (time_s, h)
+        self._heading, self._yaw = seen, yaw
+
+    def forecast(self, users: RoadUsers, times_s: FloatArray) -> UserForecast:
+        keep, xy, heading, speed, length, width = sanitise_users(users)
+        t = np.asarray(times_s, dtype=np.float64)
+        w = np.array([self._yaw.get(users.ids[i], 0.0) for i in keep.tolist()], np.float64)
+        # Turn until the cap, then straight on: the turned angle saturates.
+        angle = np.clip(w[:, None] * t[None, :], -self.max_turn_rad, self.max_turn_rad)
+        t_turn = np.where(np.abs(w[:, None]) > 1e-9,
+                          angle / np.where(np.abs(w) > 1e-9, w, 1.0)[:, None], t[None, :])
+        arc = speed[:, None] * t_turn
+        fwd = arc * np.sinc(angle / np.pi)
+        left = arc * np.sin(0.5 * angle) * np.sinc(0.5 * angle / np.pi)
+        rest = speed[:, None] * (t[None, :] - t_turn)  # straight on after the cap
+        fwd = fwd + rest * np.cos(angle)
+        left = left + rest * np.sin(angle)
+        c, s = np.cos(heading)[:, None], np.sin(heading)[:, None]
+        future = np.stack([xy[:, None, 0] + c * fwd - s * left,
+                           xy[:, None, 1] + s * fwd + c * left], axis=-1)
+        return UserForecast(tuple(users.ids[i] for i in keep.tolist()), future,
+                            heading[:, None] + angle, length, width)
 
 
 def ego_path_map(world: WorldState, xy_ego: FloatArray) -> tuple[FloatArray, FloatArray]:

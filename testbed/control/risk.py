@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from testbed.control.motion import (
-    ConstantVelocity,
+    ConstantTurnRate,
     UserForecast,
     UserMotion,
     ego_path_map,
@@ -86,12 +86,12 @@ class RiskMonitor:
 
     Attributes:
         config: settings.
-        motion: the road users' motion model (constant velocity by default).
+        motion: the road users' motion model (constant turn rate and velocity by default).
         vehicle: the ego's dynamics, for the held-input rollout.
     """
 
     config: RiskConfig = DEFAULT_RISK
-    motion: UserMotion = field(default_factory=ConstantVelocity)
+    motion: UserMotion = field(default_factory=ConstantTurnRate)
     vehicle: VehicleParams = DEFAULT_VEHICLE
     _z: FloatArray = field(init=False, repr=False)
 
@@ -135,6 +135,9 @@ class RiskMonitor:
                 means no usable prediction (confidence 0, the held input's risk stands in).
             control: what the driver's current input applies.
         """
+        observe = getattr(self.motion, "observe", None)
+        if observe is not None:  # a stateful motion model sees every tick once
+            observe(world.time_s, world.others)
         valid = _finite_prediction(prediction)
         e = world.ego
         if (e.speed_mps < self.config.standstill_mps
