@@ -1,0 +1,1 @@
+"""Example scripts for the gymnasium environments (run them as modules or files)."""

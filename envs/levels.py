@@ -1,0 +1,103 @@
+"""Assistance levels of the environments: ``off``, ``warn`` and ``full``.
+
+``full`` is ``testbed run --mode assisted``'s co-pilot as is. ``warn`` runs the same
+predictor, risk monitor and gate but never corrects: a tick the gate would intervene on is
+recorded as a warning, and the policy's control goes through (clipped to the car's
+limits, as the co-pilot clips any control it passes). ``off`` is the pass-through.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+
+from testbed.datatypes import (
+    AppliedControl,
+    Decision,
+    DriverInput,
+    GateAction,
+    Prediction,
+    SensorFrame,
+    WorldState,
+)
+from testbed.loop.assist import make_copilot
+from testbed.loop.episode import CoPilot, PassThrough
+from testbed.loop.setup import EpisodeSetup
+from testbed.scenario import Mode
+
+
+class AssistanceLevel(enum.StrEnum):
+    """How much the co-pilot may do."""
+
+    OFF = "off"  # no co-pilot: the policy drives alone
+    WARN = "warn"  # the gate runs and warns, never corrects
+    FULL = "full"  # the co-pilot corrects, as in ``testbed run --mode assisted``
+
+    @property
+    def mode(self) -> Mode:
+        """The episode mode of the level (warn and full run the co-pilot's stages)."""
+        return Mode.DRIVER_ONLY if self is AssistanceLevel.OFF else Mode.ASSISTED
+
+
+class WarnOnly(CoPilot):
+    """The co-pilot's predictor, risk monitor and gate; INTERVENE becomes WARN."""
+
+    def __init__(self, inner: CoPilot) -> None:
+        from testbed.control import ParallelAutonomy
+
+        if not isinstance(inner, ParallelAutonomy):
+            raise TypeError("WarnOnly wraps a ParallelAutonomy co-pilot")
+        self.inner = inner
+        self._frame: SensorFrame | None = None
+
+    @property
+    def decisions(self) -> list[Decision]:
+        return self.inner.decisions
+
+    def reset(self) -> None:
+        self.inner.reset()
+        self._frame = None
+
+    def observe(self, frame: SensorFrame) -> None:
+        self._frame = frame
+
+    def correct(self, world: WorldState, driver: DriverInput, control: AppliedControl
+                ) -> AppliedControl:
+        from testbed.control.fallback import accel_bounds
+
+        inner = self.inner
+        try:
+            prediction: Prediction | None = inner.predictor.predict(world, self._frame)
+        except ValueError:  # as the co-pilot: non-finite sensor values are no prediction
+            prediction = None
+        self._frame = None
+        inner._driver = control  # the decision's log record carries the driver's input
+        ego = world.ego
+        inner.scorer.add(world.time_s, ego.x_m, ego.y_m, ego.heading_rad, prediction)
+        risk = inner.monitor.assess(world, prediction, control)
+        decision = inner.gate.decide(risk)
+        if decision.action is GateAction.INTERVENE:
+            decision = dataclasses.replace(decision, action=GateAction.WARN,
+                                           reason=f"warn-only {decision.reason}".strip())
+        inner.decisions.append(decision)
+        lo, hi = accel_bounds(ego.speed_mps, inner.vehicle)
+        lock = inner.vehicle.max_road_wheel_angle_rad
+        return AppliedControl(min(max(control.road_wheel_angle_rad, -lock), lock),
+                              min(max(control.accel_mps2, lo), hi))
+
+    def log_records(self) -> list[tuple[str, dict[str, object]]]:
+        return self.inner.log_records()
+
+    def summary(self) -> dict[str, object]:
+        return self.inner.summary()
+
+    def timing(self) -> dict[str, object]:
+        return self.inner.timing()
+
+
+def copilot_for(setup: EpisodeSetup, level: AssistanceLevel) -> CoPilot:
+    """The co-pilot of ``level`` for an episode prepared in ``level.mode``."""
+    if level is AssistanceLevel.OFF:
+        return PassThrough()
+    copilot = make_copilot(setup)
+    return WarnOnly(copilot) if level is AssistanceLevel.WARN else copilot

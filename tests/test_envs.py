@@ -1,0 +1,311 @@
+"""Contract tests of the gymnasium environments (``testbed.envs``).
+
+Short episodes (a few seconds, a 2 s warm-up, small or no cameras) keep them quick.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import subprocess
+import sys
+import tomllib
+import warnings
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import testbed.envs
+from testbed.datatypes import DriverInput
+from testbed.envs.intersection import MAX_STEERING_WHEEL_RAD, sanitise
+from testbed.envs.reward import RewardWeights
+
+ROOT = Path(__file__).resolve().parents[1]
+FAST: dict[str, Any] = {"duration_s": 3.0, "warmup_s": (2.0, 2.0), "camera_size": (32, 24)}
+
+
+def _ids() -> list[str]:
+    return sorted(k for k in gym.registry if k.startswith("testbed/"))
+
+
+def test_registry_has_both_backends() -> None:
+    ids = _ids()
+    assert set(testbed.envs.ENV_IDS) <= set(ids)
+    backends = {gym.registry[i].kwargs["backend"] for i in ids}
+    assert backends == {"sumo", "highway"}
+
+
+@pytest.mark.parametrize("env_id", _ids())
+def test_check_env_every_registered_id(env_id: str) -> None:
+    env = gym.make(env_id, render_mode="rgb_array", **FAST)
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            check_env(env.unwrapped)
+        assert [str(w.message) for w in caught] == []
+        env.reset(seed=0)
+        frame = env.render()
+        assert isinstance(frame, np.ndarray)
+        assert frame.dtype == np.uint8
+        assert frame.ndim == 3
+        assert frame.shape[2] == 3
+        assert frame.std() > 0  # not a blank (black) frame
+    finally:
+        env.close()
+
+
+def test_module_prefixed_id_registers_on_make() -> None:
+    # What a fresh process without `import testbed.envs` does.
+    code = ("import gymnasium as gym\n"
+            "env = gym.make('testbed.envs:testbed/IntersectionFlat-v0', duration_s=1.0,"
+            " warmup_s=(1.0, 1.0))\n"
+            "print(env.observation_space.shape)\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=ROOT, check=False)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip().startswith("(")
+
+
+def test_sanitise_nan_inf_and_bounds() -> None:
+    inp, bad = sanitise([np.nan, 2.0, -np.inf], 0.25)
+    assert bad
+    assert inp == DriverInput(0.25, 1.0, 0.0)
+    inp, bad = sanitise([5.0, np.nan, np.nan], 0.0)
+    assert bad
+    assert inp == DriverInput(MAX_STEERING_WHEEL_RAD, 0.0, 1.0)
+    inp, bad = sanitise(np.array([-0.5, 0.2, 0.1], np.float32), 0.0)
+    assert not bad
+    assert inp.steering_wheel_angle_rad == pytest.approx(-0.5 * MAX_STEERING_WHEEL_RAD)
+    with pytest.raises(ValueError, match="3 values"):
+        sanitise([0.0, 1.0], 0.0)
+
+
+@pytest.mark.parametrize("env_id", ["testbed/IntersectionFlat-v0",
+                                    "testbed/HighwayIntersectionFlat-v0"])
+def test_nan_and_inf_actions_do_not_crash(env_id: str) -> None:
+    env = gym.make(env_id, **FAST)
+    try:
+        obs, _ = env.reset(seed=3)
+        for action in ([np.nan, np.nan, np.nan], [np.inf, -np.inf, np.inf],
+                       [1e30, np.nan, 0.0]):
+            obs, reward, terminated, truncated, info = env.step(np.array(action, np.float32))
+            assert info["action_sanitised"]
+            assert np.isfinite(reward)
+            assert env.observation_space.contains(obs)
+            if terminated or truncated:
+                break
+    finally:
+        env.close()
+
+
+def test_reward_is_the_weighted_sum_of_its_terms() -> None:
+    weights = {"progress": 2.0, "collision": 3.0, "comfort": 0.5, "intervention": 7.0}
+    env = gym.make("testbed/IntersectionFlat-v0", reward_weights=weights, **FAST)
+    try:
+        env.reset(seed=1)
+        _, reward, _, _, info = env.step(np.array([0.0, 0.5, 0.0], np.float32))
+        terms = info["reward_terms"]
+        assert set(terms) == set(weights)
+        assert reward == pytest.approx(sum(weights[k] * terms[k] for k in weights))
+        assert terms["progress"] > 0.0
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="unknown term"):
+        RewardWeights.of({"speed": 1.0})
+
+
+def test_timeout_truncates_and_does_not_terminate() -> None:
+    env = gym.make("testbed/IntersectionFlat-v0", **FAST)
+    try:
+        env.reset(seed=2)
+        steps = 0
+        while True:
+            _, _, terminated, truncated, info = env.step(np.array([0.0, 0.0, 0.3], np.float32))
+            steps += 1
+            if terminated or truncated:
+                break
+        assert truncated
+        assert not terminated
+        assert info["outcome"] == "timeout"
+        assert steps == 30  # 3 s at 0.1 s per tick
+    finally:
+        env.close()
+
+
+def test_full_assistance_reports_the_gate(tmp_path: Path) -> None:
+    env = gym.make("testbed/IntersectionFlat-v0", assistance="full", **FAST)
+    try:
+        env.reset(seed=4)
+        _, _, _, _, info = env.step(np.array([0.0, 0.2, 0.0], np.float32))
+        assert info["decision"] in ("pass", "warn", "intervene")
+        assert 0.0 <= info["risk"] <= 1.0
+        assert 0.0 <= info["confidence"] <= 1.0
+        assert info["applied_action"].shape == (3,)
+        assert info["collision"] is False
+    finally:
+        env.close()
+
+
+_TRACE = """
+import hashlib, sys, numpy as np, gymnasium as gym
+import testbed.envs
+env_id, assistance = sys.argv[1], sys.argv[2]
+env = gym.make(env_id, assistance=assistance, duration_s=2.0, warmup_s=(2.0, 2.0),
+               camera_size=(32, 24))
+h = hashlib.sha256()
+def feed(x):
+    if isinstance(x, dict):
+        for k in sorted(x):
+            h.update(k.encode()); feed(x[k])
+    elif isinstance(x, np.ndarray):
+        h.update(str(x.dtype).encode()); h.update(x.tobytes())
+    else:
+        h.update(repr(x).encode())
+obs, info = env.reset(seed=11)
+feed(obs); feed(info)
+rng = np.random.default_rng(5)
+for _ in range(20):
+    a = rng.uniform([-0.2, 0, 0], [0.2, 1, 0.3]).astype(np.float32)
+    obs, r, term, trunc, info = env.step(a)
+    feed(obs); feed(float(r)); feed(term); feed(trunc); feed(info)
+    if term or trunc:
+        break
+print(h.hexdigest())
+"""
+
+
+@pytest.mark.parametrize(("env_id", "assistance"), [("testbed/Intersection-v0", "full"),
+                                                    ("testbed/HighwayIntersectionFlat-v0",
+                                                     "warn")])
+def test_same_seed_and_actions_are_identical_across_processes(env_id: str,
+                                                              assistance: str) -> None:
+    digests = []
+    for _ in range(2):
+        res = subprocess.run([sys.executable, "-c", _TRACE, env_id, assistance],
+                             capture_output=True, text=True, cwd=ROOT, check=False)
+        assert res.returncode == 0, res.stderr[-2000:]
+        digests.append(res.stdout.strip().splitlines()[-1])
+    assert digests[0] == digests[1]
+
+
+def test_sb3_checker_on_the_flat_variant_has_no_observation_warnings() -> None:
+    sb3_env_checker = pytest.importorskip("stable_baselines3.common.env_checker")
+    env = gym.make("testbed/IntersectionFlat-v0", **FAST)
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            sb3_env_checker.check_env(env.unwrapped, warn=True)
+        messages = [str(w.message) for w in caught]
+        assert [m for m in messages if "bservation" in m] == []
+    finally:
+        env.close()
+
+
+def _step_both(vec: gym.vector.VectorEnv) -> None:
+    obs, _ = vec.reset(seed=[1, 2])
+    assert obs.shape[0] == 2
+    for _ in range(3):
+        obs, rewards, _, _, infos = vec.step(np.tile(np.array([0.0, 0.3, 0.0], np.float32),
+                                                     (2, 1)))
+        assert rewards.shape == (2,)
+        assert np.all(np.isfinite(rewards))
+    assert "decision" in infos
+
+
+@pytest.mark.parametrize("env_id", ["testbed/IntersectionFlat-v0",
+                                    "testbed/HighwayIntersectionFlat-v0"])
+def test_async_vector_env_steps_two_simulators(env_id: str) -> None:
+    vec = gym.vector.AsyncVectorEnv([lambda: gym.make(env_id, **FAST)] * 2)
+    try:
+        _step_both(vec)
+    finally:
+        vec.close()
+
+
+def test_battery_env_draws_jobs_from_the_battery(tmp_path: Path) -> None:
+    battery = tmp_path / "b.yaml"
+    battery.write_text(json.dumps({
+        "name": "envs", "paired": False, "seeds": [4, 9],
+        "sweeps": [{"base": str(ROOT / "scenarios/library/t_junction.yaml")}]}))
+    env = gym.make("testbed/IntersectionFlat-v0", battery=str(battery), **FAST)
+    try:
+        seeds = {env.reset(seed=s)[1]["episode_seed"] for s in range(6)}
+        assert seeds <= {4, 9}
+        assert len(seeds) == 2
+    finally:
+        env.close()
+
+
+def test_every_testbed_package_is_installed() -> None:
+    cfg = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    found = {".".join(p.parent.relative_to(ROOT).parts)
+             for p in (ROOT / "testbed").rglob("__init__.py")}
+    found |= {"testbed.envs" + "".join("." + part for part in p.parent.relative_to(
+        ROOT / "envs").parts) for p in (ROOT / "envs").rglob("__init__.py")}
+    assert found == set(cfg["packages"])
+    assert cfg["package-dir"] == {"testbed.envs": "envs"}
+
+
+def test_stepper_replays_the_synthetic_driver_exactly() -> None:
+    # One code path: the synthetic driver's inputs fed back as a policy's give the same
+    # episode as `testbed run` (the frame is measured after acting, as the loop does).
+    from testbed.loop.episode import PassThrough, run_episode
+    from testbed.loop.setup import prepare
+    from testbed.loop.stepper import Stepper
+    from testbed.scenario import load_scenario
+
+    sc = load_scenario(ROOT / "scenarios/library/four_way_unsignalised.yaml")
+    sc = dataclasses.replace(sc, duration_s=4.0, sensors=dataclasses.replace(
+        sc.sensors, cameras=False),
+        traffic=dataclasses.replace(sc.traffic, warmup_s=(2.0, 2.0)))
+    setup = prepare(sc, seed=5)
+    ref = run_episode(setup, PassThrough())
+    with Stepper(setup, PassThrough()) as st:
+        st.reset()
+        for t in ref.ticks:
+            st.step(t.driver)
+            if st.done:
+                break
+    replay = st.result()
+    assert [(t.ego, t.control) for t in replay.ticks] == [(t.ego, t.control)
+                                                         for t in ref.ticks]
+    # The policy path has no eyes to take off the road; everything else is the same.
+    assert ({**replay.summary, "eyes_off_road_s": None}
+            == {**ref.summary, "eyes_off_road_s": None})
+
+
+def _short_battery(tmp_path: Path) -> Path:
+    sc = (ROOT / "scenarios/library/four_way_unsignalised.yaml").read_text()
+    (tmp_path / "short.yaml").write_text(
+        sc.replace("duration_s: 120", "duration_s: 3")
+        .replace("approach_vph: 60", "approach_vph: 60\n  warmup_s: [2.0, 2.0]")
+        .replace("network: {library: four_way_unsignalised}",
+                 "network: {library: four_way_unsignalised}\nsensors: {cameras: false}"))
+    battery = tmp_path / "battery.yaml"
+    battery.write_text("name: short\nseeds: [1]\nsweeps:\n  - base: short.yaml\n")
+    return battery
+
+
+def test_policy_battery_writes_the_battery_files(tmp_path: Path) -> None:
+    import pyarrow.parquet as pq  # type: ignore[import-untyped]
+
+    from testbed.envs.battery import constant_policy, run_policy_battery
+
+    result = run_policy_battery(_short_battery(tmp_path), constant_policy((0.0, 0.2, 0.0)),
+                                tmp_path / "out", label="constant")
+    table = pq.read_table(tmp_path / "out" / "episodes.parquet").to_pylist()
+    assert [r["mode"] for r in table] == ["driver-only", "assisted"]
+    assert all(not r["failed"] for r in table), [r["error_detail"] for r in table]
+    assert {r["driver_profile"] for r in table} == {"constant"}
+    kpis = json.loads((tmp_path / "out" / "kpis.json").read_text())
+    assert "hazard_rate" in kpis["overall"]
+    assert result.report is not None
+    assert result.report.is_file()
+    for r in table:
+        unit = tmp_path / "out" / r["out_dir"]
+        assert (unit / "episode.mcap").is_file()
+        assert (unit / "summary.json").is_file()
