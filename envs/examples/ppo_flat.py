@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 
@@ -22,7 +23,7 @@ from testbed.envs.battery import run_policy_battery
 from testbed.scenario import LIBRARY_DIR
 
 #: Short episodes with a short warm-up: more resets per thousand steps, still quick.
-TRAIN_KWARGS = {"duration_s": 20.0, "warmup_s": (5.0, 15.0)}
+TRAIN_KWARGS: dict[str, Any] = {"duration_s": 20.0, "warmup_s": (5.0, 15.0)}
 SMOKE_BATTERY = LIBRARY_DIR.parent / "batteries" / "smoke.yaml"
 
 
