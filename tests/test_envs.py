@@ -309,3 +309,52 @@ def test_policy_battery_writes_the_battery_files(tmp_path: Path) -> None:
         unit = tmp_path / "out" / r["out_dir"]
         assert (unit / "episode.mcap").is_file()
         assert (unit / "summary.json").is_file()
+
+
+def _drive(level: str, seed: int) -> list[tuple[float, str, dict[str, float], str]]:
+    # Straight on at steady throttle where the route turns left across the major road's
+    # traffic: the gate has work to do.
+    env = gym.make("testbed/IntersectionFlat-v0", assistance=level, duration_s=25.0,
+                   warmup_s=(30.0, 30.0))
+    out = []
+    try:
+        env.reset(seed=seed)
+        while True:
+            _, reward, terminated, truncated, info = env.step(np.array([0.0, 0.6, 0.0],
+                                                                       np.float32))
+            out.append((float(reward), info["decision"], info["reward_terms"],
+                        info["outcome"]))
+            if terminated or truncated:
+                return out
+    finally:
+        env.close()
+
+
+@pytest.mark.slow
+def test_warn_level_warns_but_never_corrects() -> None:
+    off, warn, full = (_drive(level, 0) for level in ("off", "warn", "full"))
+    decisions = {d for _, d, _, _ in warn}
+    assert "warn" in decisions
+    assert "intervene" not in decisions
+    # Never corrected: the same episode as without the co-pilot.
+    assert [(r, o) for r, _, _, o in warn] == [(r, o) for r, _, _, o in off]
+    hits = [t for _, d, t, _ in full if d == "intervene"]
+    assert hits
+    assert all(t["intervention"] == -1.0 for t in hits)
+
+
+@pytest.mark.slow
+def test_bench_envs_quick_writes_every_configuration(tmp_path: Path) -> None:
+    out = tmp_path / "envs.json"
+    res = subprocess.run([sys.executable, "-m", "testbed.cli", "bench", "--envs", "--quick",
+                          "--out", str(out)], capture_output=True, text=True, cwd=ROOT,
+                         check=False)
+    assert res.returncode == 0, res.stderr[-2000:]
+    doc = json.loads(out.read_text())
+    assert set(doc["envs"]) == {"sumo-nocameras-off", "sumo-cameras-off",
+                                "highway-nocameras-off", "highway-cameras-off",
+                                "sumo-nocameras-full", "highway-nocameras-full"}
+    assert set(doc["reference"]) == {"raw-intersection-v2-our-config",
+                                     "raw-intersection-v2-default"}
+    assert all(r["steps_per_s"] > 0 for r in doc["envs"].values())
+    assert out.with_suffix(".md").is_file()
