@@ -15,7 +15,9 @@ Every id takes the keyword arguments of :class:`IntersectionEnv` (``scenario`` o
 Registration: importing this package registers the ids; ``gymnasium.make(
 "testbed.envs:testbed/Intersection-v0")`` does that import itself. The package also
 declares :func:`register_envs` under the ``gymnasium.envs`` entry-point group, the
-plugin hook of gym 0.26 and gymnasium 0.2x; gymnasium 1.x no longer reads that group.
+plugin hook that gymnasium 0.26 to 0.29 called on import; gymnasium 1.x removed that
+plugin loading, so with the pinned gymnasium 1.4 a bare ``gymnasium.make("testbed/...")``
+needs ``import testbed.envs`` (or the module-prefixed id) first.
 """
 
 from __future__ import annotations
