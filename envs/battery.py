@@ -21,6 +21,7 @@ next starts.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import shlex
@@ -103,7 +104,8 @@ def run_policy_unit(unit: Unit, policy: Policy, label: str, observation: str = "
 def run_policy_battery(battery: str | Path, policy: Policy, out: str | Path, *,
                        label: str = "policy", observation: str = "flat",
                        model: str | Path | None = None, report: bool = True,
-                       env_kwargs: dict[str, Any] | None = None) -> BatteryResult:
+                       env_kwargs: dict[str, Any] | None = None,
+                       rerun: str = "") -> BatteryResult:
     """Run ``policy`` through every job of ``battery`` into ``out`` (a new folder).
 
     Args:
@@ -115,13 +117,16 @@ def run_policy_battery(battery: str | Path, policy: Policy, out: str | Path, *,
         model: the co-pilot's predictor file (default: the battery's).
         report: write report.html too.
         env_kwargs: more :class:`IntersectionEnv` arguments (e.g. ``camera_size``).
+        rerun: the rows' ``rerun`` (the battery runner's ``testbed battery --only`` would
+            rerun the synthetic driver, not the policy): e.g. the command line.
     """
     path, out_dir = Path(battery), Path(out).resolve()
     bat, jobs = plan(path)
     model_path = Path(model).resolve() if model is not None else bat.model_path()
     if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
         raise InputError("--out", "", f"{out_dir} exists and is not an empty directory")
-    units = units_of(bat, jobs, out_dir, model_path, path)
+    units = [dataclasses.replace(u, rerun=rerun)
+             for u in units_of(bat, jobs, out_dir, model_path, path)]
     head = {"name": bat.name, "description": bat.description, "source": str(path),
             "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
             "model": str(model_path) if model_path is not None else None,

@@ -137,13 +137,16 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _cmd_policy(args: argparse.Namespace) -> int:
+    import shlex
+
     from testbed.battery.runner import print_summary
     from testbed.envs.battery import load_policy, run_policy_battery
 
     policy = load_policy(args.policy)
     print_summary(run_policy_battery(
         Path(args.battery), policy, Path(args.out), label=args.label or args.policy,
-        observation=args.observation, model=Path(args.model) if args.model else None))
+        observation=args.observation, model=Path(args.model) if args.model else None,
+        rerun=shlex.join(["testbed", *sys.argv[1:]])))
     return 0
 
 
