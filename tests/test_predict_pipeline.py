@@ -46,6 +46,13 @@ def test_train_then_evaluate(dataset: Path, tmp_path: Path) -> None:
     assert set(report["samples"]) == {"predictor", "estimator", "validation"}
     for child in ALL_CHILDREN:
         assert ablation_path(model, child).is_file()
+    # the same command again resumes from the finished checkpoints instead of retraining
+    ckpt = tmp_path / ".m.work" / "full-predictor.ckpt"
+    stamp = ckpt.stat().st_mtime_ns
+    again = run_training(dataset, tmp_path / "m.pt", spec=SPEC,
+                         cfg=TrainConfig(epochs=2, batch_size=32, patience=5, threads=1))
+    assert ckpt.stat().st_mtime_ns == stamp
+    assert again["predictor"]["history"] == report["predictor"]["history"]
     out = tmp_path / "eval"
     s = run_evaluation(model, dataset, out)
     assert set(s) >= SUMMARY_KEYS

@@ -153,16 +153,28 @@ def past_coefficients(spec: ModelSpec, past_xy: npt.ArrayLike, past_t: npt.Array
 
 
 class _Joint(torch.nn.Module):
-    """Both networks behind one call, so that one traced graph serves a tick."""
+    """Both networks and the tensor work of a tick behind one call, so that one traced
+    graph serves it: the GMM, the variational mean's positions at the horizons, the
+    components' standard deviations and normalised weights (for the samples) and the
+    estimator's error-curve coefficients. At batch 1 the cost is per-op Python overhead,
+    so every op moved into the graph counts."""
 
-    def __init__(self, predictor: VariationalPredictor, estimator: ConfidenceEstimator) -> None:
+    def __init__(self, predictor: VariationalPredictor, estimator: ConfidenceEstimator,
+                 future_matrix: torch.Tensor) -> None:
         super().__init__()
         self.predictor = predictor
         self.estimator = estimator
+        self.register_buffer("future_matrix", future_matrix.float())  # [H, degree + 1]
 
     def forward(self, inputs: PredictorInputs) -> tuple[torch.Tensor, ...]:
         raw_w, means, log_std = self.predictor(inputs)
-        return raw_w, means, log_std, self.estimator(inputs)
+        coeffs = self.estimator(inputs)  # [B, E, 3]
+        w = positive_weights(raw_w)
+        w = w / w.sum(dim=-1, keepdim=True)  # [B, K]
+        mean = torch.einsum("bk,bkd->bd", w, means)  # [B, D], the mixture's mean
+        c = mean.reshape(mean.shape[0], -1, 2)  # [B, degree + 1, 2]
+        mean_xy = torch.einsum("hk,bkd->bhd", self.future_matrix, c)  # [B, H, 2]
+        return w, means, component_std(log_std), mean_xy, coeffs
 
 
 def _first_line(err: BaseException) -> str:
@@ -182,9 +194,12 @@ class TrajectoryModel:
         self.meta: dict[str, Any] = dict(meta or {})
         self._horizons = torch.as_tensor(self.spec.horizons_s)
         self._traced: Any = None
+        self._past_solver: tuple[bytes, FloatArray] | None = None
         self._generator = torch.Generator().manual_seed(0)
         self._future_matrix = torch.as_tensor(
             self.spec.future_basis.matrix(self.spec.horizons_s))  # [H, degree + 1]
+        h = self.spec.horizons_s
+        self._powers = np.stack([np.ones_like(h), h, h**2])  # [3, H]
 
     # -- features ---------------------------------------------------------------------------
     def inputs(self, past_coeffs: npt.ArrayLike, can: npt.ArrayLike, imu: npt.ArrayLike,
@@ -222,7 +237,8 @@ class TrajectoryModel:
     def frame_inputs(self, frame: SensorFrame) -> PredictorInputs:
         """Inputs of one online sensor frame (batch of 1)."""
         past_xy, past_t = self.full_past(frame)
-        past = past_coefficients(self.spec, past_xy[None], past_t)
+        past = self._past_projection(past_t) @ past_xy  # [degree + 1, 2]
+        past = past.reshape(1, -1)  # [1, P], laid out as past_coefficients'
         can = [[frame.can.steering_wheel_angle_rad, frame.can.gas]]
         imu = [[frame.imu.yaw_rate_radps, frame.imu.speed_mps]]
         w, h = self.spec.image_size
@@ -231,6 +247,17 @@ class TrajectoryModel:
         else:  # no cameras: black frames, which the network has seen as blackouts
             imgs = np.zeros((1, len(CAMERAS), h, w, 3), dtype=np.uint8)
         return self.inputs(past, can, imu, imgs)
+
+    def _past_projection(self, past_t: FloatArray) -> FloatArray:
+        """[degree + 1, T] least-squares projection onto the past basis at times past_t,
+        kept for the next tick: online, the past window has the same times every tick."""
+        key = past_t.tobytes()
+        if self._past_solver is None or self._past_solver[0] != key:
+            basis = self.spec.past_basis.matrix(past_t)  # [T, degree + 1]
+            # validates like past_coefficients (enough distinct times, finite)
+            past_coefficients(self.spec, np.zeros((1, len(past_t), 2)), past_t)
+            self._past_solver = (key, np.asarray(np.linalg.pinv(basis), dtype=np.float64))
+        return self._past_solver[1]
 
     # -- experts ----------------------------------------------------------------------------
     def positions(self, coeffs: torch.Tensor) -> torch.Tensor:
@@ -275,9 +302,11 @@ class TrajectoryModel:
         with torch.no_grad(), warnings.catch_warnings():
             # torch 2.13 deprecates jit.trace for torch.export, which is not faster here
             warnings.simplefilter("ignore", DeprecationWarning)
-            self._traced = torch.jit.freeze(torch.jit.trace(
-                _Joint(self.predictor, self.estimator).eval(), (example,)))
+            self._traced = torch.jit.freeze(torch.jit.trace(self._joint().eval(), (example,)))
         return self
+
+    def _joint(self) -> _Joint:
+        return _Joint(self.predictor, self.estimator, self._future_matrix)
 
     @torch.no_grad()
     def predict(self, frame: SensorFrame, generator: torch.Generator | None = None
@@ -288,37 +317,31 @@ class TrajectoryModel:
         dropout-noisy predictions.
         """
         inputs = self.frame_inputs(frame)
-        if self._traced is not None:
-            raw_w, means, log_std, est = self._traced(inputs)
-        else:
-            raw_w, means, log_std = self.predictor(inputs)
-            est = self.estimator(inputs)
-        mean, _ = mixture_moments(raw_w, means, log_std)
-        var_xy = self.positions(mean)[0].double().numpy()  # [H, 2]
+        joint = self._traced if self._traced is not None else self._joint()
+        w, means, std, mean_xy, est = joint(inputs)
+        var_xy = mean_xy[0].double().numpy()  # [H, 2]
         speed = frame.imu.speed_mps if frame.imu.valid else frame.can.wheel_speed_mps
         yaw = frame.imu.yaw_rate_radps if frame.imu.valid else 0.0
         speed = speed if math.isfinite(speed) else 0.0
         odo_xy = self.odometry([speed], [yaw])[0]  # [H, 2]
         coeffs = est[0].double().numpy()  # [E, 3]
         choice = choose_experts(coeffs, self.spec.horizons_s, self.spec.threshold_m)
-        errors = np.maximum(coeffs @ np.stack([np.ones_like(self.spec.horizons_s),
-                                               self.spec.horizons_s,
-                                               self.spec.horizons_s ** 2]), 0.0)  # [E, H]
-        samples = self._samples(raw_w, means, log_std,
-                                generator or self._generator)  # [S, H, 2]
+        errors = np.maximum(coeffs @ self._powers, 0.0)  # [E, H], as the arbiter's curves
+        samples = self._samples(w, means, std, generator or self._generator)  # [S, H, 2]
         return Prediction(frame.time_s, self.spec.horizons_s, EXPERTS,
                           np.stack([var_xy, odo_xy]), samples, errors,
                           choice.expert_index, choice.uncertain)
 
-    def _samples(self, raw_w: torch.Tensor, means: torch.Tensor, log_std: torch.Tensor,
+    def _samples(self, w: torch.Tensor, means: torch.Tensor, std: torch.Tensor,
                  generator: torch.Generator | None) -> FloatArray:
+        """[S, H, 2] draws from the mixture of normalised weights w [1, K], means and
+        standard deviations [1, K, D]."""
         s = self.spec.samples
         if s == 0:
             return np.zeros((0, len(self.spec.horizons_s), 2))
-        w = positive_weights(raw_w)[0]
-        k = torch.multinomial(w / w.sum(), s, replacement=True, generator=generator)  # [S]
+        k = torch.multinomial(w[0], s, replacement=True, generator=generator)  # [S]
         eps = torch.randn(s, means.shape[-1], generator=generator, dtype=means.dtype)
-        coeffs = means[0, k] + component_std(log_std)[0, k] * eps  # [S, D]
+        coeffs = means[0, k] + std[0, k] * eps  # [S, D]
         return self.positions(coeffs).double().numpy()
 
     # -- files ------------------------------------------------------------------------------

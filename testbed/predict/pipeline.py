@@ -110,6 +110,7 @@ def run_training(data_dir: Path, model_path: Path, *, spec: ModelSpec | None = N
             "config": {k: getattr(cfg, k) for k in ("epochs", "batch_size", "lr", "patience",
                                                     "seed", "samples_per_epoch",
                                                     "schedule")}}
+    plan = json.loads(json.dumps(plan))  # as read back: tuples become lists
     work.mkdir(parents=True, exist_ok=True)
     plan_file = work / "plan.json"
     if plan_file.exists() and json.loads(plan_file.read_text()) != plan:
