@@ -18,9 +18,11 @@ Model files are ``torch.save`` dictionaries of tensors and plain values, loaded 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -177,6 +179,23 @@ class _Joint(torch.nn.Module):
         return w, means, component_std(log_std), mean_xy, coeffs
 
 
+@contextlib.contextmanager
+def _native_convolutions() -> Iterator[None]:
+    """Runs convolutions on ATen's own im2col + GEMM kernels instead of oneDNN's.
+
+    At batch 1 on our tiny images (3 cameras of 3x24x32), a oneDNN convolution costs about
+    160 us a call here, mostly set-up; the native kernel about a quarter of that, with the
+    same outputs (the traced graph's six convolutions went from ~1 ms to ~0.6 ms). Only the
+    online path uses it; the flag is restored on exit.
+    """
+    previous = torch._C._get_mkldnn_enabled()
+    torch._C._set_mkldnn_enabled(False)
+    try:
+        yield
+    finally:
+        torch._C._set_mkldnn_enabled(previous)
+
+
 def _first_line(err: BaseException) -> str:
     lines = str(err).splitlines()
     return lines[0][:200] if lines else type(err).__name__
@@ -299,7 +318,7 @@ class TrajectoryModel:
         example = PredictorInputs(torch.zeros(1, self.spec.network.past_dim), torch.zeros(1, 2),
                                   torch.zeros(1, 2),
                                   torch.zeros(1, len(CAMERAS), 3, h, w, dtype=torch.uint8))
-        with torch.no_grad(), warnings.catch_warnings():
+        with torch.no_grad(), warnings.catch_warnings(), _native_convolutions():
             # torch 2.13 deprecates jit.trace for torch.export, which is not faster here
             warnings.simplefilter("ignore", DeprecationWarning)
             self._traced = torch.jit.freeze(torch.jit.trace(self._joint().eval(), (example,)))
@@ -318,7 +337,8 @@ class TrajectoryModel:
         """
         inputs = self.frame_inputs(frame)
         joint = self._traced if self._traced is not None else self._joint()
-        w, means, std, mean_xy, est = joint(inputs)
+        with _native_convolutions():
+            w, means, std, mean_xy, est = joint(inputs)
         var_xy = mean_xy[0].double().numpy()  # [H, 2]
         speed = frame.imu.speed_mps if frame.imu.valid else frame.can.wheel_speed_mps
         yaw = frame.imu.yaw_rate_radps if frame.imu.valid else 0.0
