@@ -6,6 +6,9 @@ nearly identical, so a sample-level split would leak the answer into validation.
 
     predictor split  -> VariationalPredictor, GMM NLL + the paper's regularisers
     estimator split  -> ConfidenceEstimator, L2 on the realised errors of both experts
+                        (asymmetric with TrainConfig.estimator_expectile > 0.5: an upper
+                        expectile of the error, see networks.confidence_loss; the shipped
+                        model uses 0.93, chosen on validation)
     validation split -> early stopping of both
 
 Training is seeded (torch, numpy, the batch order) and checkpointed after every epoch to
