@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from testbed.fileio import write_atomic
 from testbed.scenario import load_scenario
 
 from .intersection import DEFAULT_SCENARIO, IntersectionEnv
@@ -114,9 +115,7 @@ def run_env_bench(out: Path, quick: bool = False) -> dict[str, Any]:
         # How many times slower than raw highway-env with our configuration.
         result["ratio_to_raw_highway"][name] = round(raw / r["steps_per_s"], 2)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(".tmp")
-    tmp.write_text(json.dumps(result, indent=2) + "\n")
-    tmp.replace(out)
+    write_atomic(out, json.dumps(result, indent=2) + "\n")
     lines = ["| configuration | steps/s | p50 step [ms] | p99 step [ms] | x raw highway-env |",
              "|---|---|---|---|---|"]
     for name, r in {**result["envs"], **result["reference"]}.items():

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from testbed.fileio import write_atomic
 from testbed.scenario import LIBRARY_DIR, load_scenario
 
 BENCH_DIR = LIBRARY_DIR.parent / "bench"
@@ -115,9 +116,7 @@ def run_bench(out: Path, quick: bool = False) -> dict[str, Any]:
             "real_time_factor": statistics.median(r["real_time_factor"] for r in raws)}
         result["ratio_to_raw"][name] = tick / raw_tick
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(".tmp")
-    tmp.write_text(json.dumps(result, indent=2) + "\n")
-    tmp.replace(out)
+    write_atomic(out, json.dumps(result, indent=2) + "\n")
     lines = ["| configuration | road users | real-time factor | mean tick [ms] | p99 tick [ms] "
              "| raw libsumo tick [ms] | ratio |", "|---|---|---|---|---|---|---|"]
     for name, rtf in result["real_time_factor"].items():
@@ -196,9 +195,7 @@ def run_sensor_bench(out: Path, quick: bool = False) -> dict[str, Any]:
               "scenario": SENSOR_SCENARIO.name, "road_users": n_users,
               "image": "3 x 128x96 RGB", "one_core": True, "per_tick": rows}
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(".tmp")
-    tmp.write_text(json.dumps(result, indent=2) + "\n")
-    tmp.replace(out)
+    write_atomic(out, json.dumps(result, indent=2) + "\n")
     lines = ["| configuration | road users | mean tick [ms] | p50 [ms] | p99 [ms] |",
              "|---|---|---|---|---|"]
     for name, r in rows.items():
@@ -261,9 +258,7 @@ def run_predictor_bench(out: Path, model: Path | None = None, quick: bool = Fals
                           "load_average_1min": os.getloadavg()[0]},
               "one_core": True, "batch": 1, **r}
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(".tmp")
-    tmp.write_text(json.dumps(result, indent=2) + "\n")
-    tmp.replace(out)
+    write_atomic(out, json.dumps(result, indent=2) + "\n")
     md = (f"| predictions | mean [ms] | p50 [ms] | p99 [ms] |\n|---|---|---|---|\n"
           f"| {r['predictions']} | {r['mean_ms']:.3f} | {r['p50_ms']:.3f} | "
           f"{r['p99_ms']:.3f} |\n\nModel: {r['model']}; training time "
@@ -310,9 +305,7 @@ def run_battery_bench(out: Path, battery: Path | None = None, quick: bool = Fals
               "battery": str(battery), "quick": quick, "runs": runs,
               "parallel_efficiency": round(t1 / (2 * t2), 4)}
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp_out = out.with_suffix(".tmp")
-    tmp_out.write_text(json.dumps(result, indent=2) + "\n")
-    tmp_out.replace(out)
+    write_atomic(out, json.dumps(result, indent=2) + "\n")
     md = ["| workers | episodes | wall [s] | episodes per hour |", "|---|---|---|---|"]
     md += [f"| {r['workers']} | {r['episodes']} | {r['wall_s']:.1f} | "
            f"{r['episodes_per_hour']:.0f} |" for r in runs.values()]
