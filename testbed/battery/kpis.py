@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from testbed.battery.calibrate import wilson
+from testbed.loop.paired import lead_time_s
 
 DRIVER_ONLY = "driver-only"
 ASSISTED = "assisted"
@@ -66,20 +67,6 @@ def _mean(values: Iterable[float | None]) -> float | None:
 def _median(values: Iterable[float | None]) -> float | None:
     v = [float(x) for x in values if x is not None and math.isfinite(float(x))]
     return round(statistics.median(v), 6) if v else None
-
-
-def lead_time_s(driver_only: dict[str, Any], assisted: dict[str, Any]) -> float | None:
-    """The driver-only collision time minus the assisted run's first intervention (None
-    without both, or when the intervention came after it)."""
-    first = assisted.get("first_intervention_s")
-    if not driver_only.get("collision") or first is None or _isnan(first):
-        return None
-    collision_s = float(driver_only["duration_s"])
-    return round(collision_s - float(first), 3) if first <= collision_s else None
-
-
-def _isnan(v: Any) -> bool:
-    return isinstance(v, float) and math.isnan(v)
 
 
 def kpis(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:

@@ -29,15 +29,23 @@ _SIDE_FIELDS = ("outcome", "collision", "collision_with", "hazardous", "min_ttc_
                 "duration_s")
 
 
+def lead_time_s(driver_only: dict[str, Any], assisted: dict[str, Any]) -> float | None:
+    """The driver-only collision time minus the assisted run's first intervention (None
+    without both, or when the intervention came after it)."""
+    first = assisted.get("first_intervention_s")
+    if not driver_only.get("collision") or first is None:
+        return None
+    collision_s = float(driver_only["duration_s"])
+    return round(collision_s - float(first), 3) if first <= collision_s else None
+
+
 def pair_record(driver_only: dict[str, Any], assisted: dict[str, Any]) -> dict[str, Any]:
     """The comparison of a driver-only and an assisted summary of one scenario and seed."""
     d_coll, a_coll = bool(driver_only["collision"]), bool(assisted["collision"])
     d_haz, a_haz = bool(driver_only["hazardous"]), bool(assisted["hazardous"])
     first = assisted.get("first_intervention_s")
     collision_s = float(driver_only["duration_s"]) if d_coll else None
-    lead = None
-    if collision_s is not None and first is not None and first <= collision_s:
-        lead = round(collision_s - float(first), 3)
+    lead = lead_time_s(driver_only, assisted)
     return {
         "scenario": driver_only["scenario"], "seed": driver_only["seed"],
         "driver_profile": driver_only["driver_profile"],
