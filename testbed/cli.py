@@ -100,7 +100,6 @@ def _cmd_paired_eval(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from testbed.bench import run_bench
 
     if args.mpc:
         from testbed.control.bench import run_mpc_bench
@@ -111,12 +110,12 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             Path(args.out), max_ticks=args.max_ticks) else "")
         return 0
     if args.sensors:
-        from testbed.bench import run_sensor_bench
+        from testbed.bench.sensors import run_sensor_bench
 
         run_sensor_bench(Path(args.out), quick=args.quick)
         return 0
     if args.battery:
-        from testbed.bench import run_battery_bench
+        from testbed.bench.battery import run_battery_bench
 
         run_battery_bench(Path(args.out), Path(args.battery_file) if args.battery_file
                           else None, quick=args.quick)
@@ -127,12 +126,15 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         run_env_bench(Path(args.out), quick=args.quick)
         return 0
     if args.predictor:
-        from testbed.bench import run_predictor_bench
+        from testbed.bench.predictor import run_predictor_bench
 
         run_predictor_bench(Path(args.out), Path(args.model) if args.model else None,
                             quick=args.quick)
         return 0
-    run_bench(Path(args.out), quick=args.quick)
+    from testbed.bench.run import run_bench
+
+    run_bench(Path(args.out), quick=args.quick, model=Path(args.model) if args.model else None,
+              battery=Path(args.battery_file) if args.battery_file else None)
     return 0
 
 
@@ -322,19 +324,26 @@ def build_parser() -> argparse.ArgumentParser:
     pol.add_argument("--label", default=None, help="the policy's name in the results")
     pol.add_argument("--model", default=None, help="predictor file of the co-pilot")
     pol.set_defaults(func=_cmd_policy)
-    bench = sub.add_parser("bench", help="measure closed-loop speed against raw libsumo")
+    bench = sub.add_parser(
+        "bench", help="measure everything: closed-loop real-time factor and tick stages, MPC, "
+                      "predictor, battery throughput, against raw simulators",
+        description="Without a selector flag: every figure in one run (JSON with machine, "
+                    "real_time_factor, tick_ms, budget, ratio_to_raw, mpc, predictor, "
+                    "battery, memory, reference, targets; markdown beside it). A selector "
+                    "flag measures only that part.")
     bench.add_argument("--out", required=True, help="output JSON file")
     bench.add_argument("--quick", action="store_true", help="a short run (smoke test)")
     bench.add_argument("--sensors", action="store_true",
                        help="measure the sensor suite with the three cameras instead")
     bench.add_argument("--predictor", action="store_true",
                        help="measure one online prediction at batch 1 instead")
-    bench.add_argument("--model", default=None, help="model file for --predictor "
-                                                     "(default: an untrained model)")
+    bench.add_argument("--model", default=None,
+                       help="predictor model file (default: the shipped model; with "
+                            "--predictor alone: an untrained model)")
     bench.add_argument("--battery", action="store_true",
                        help="battery throughput with 1 and 2 workers (parallel efficiency)")
     bench.add_argument("--battery-file", default=None,
-                       help="battery for --battery (default: the default battery)")
+                       help="battery to measure (default: the default battery)")
     bench.add_argument("--mpc", action="store_true",
                        help="measure the MPC solvers on recorded driver-only ticks instead")
     bench.add_argument("--envs", action="store_true",

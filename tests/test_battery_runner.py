@@ -209,3 +209,22 @@ def test_bad_battery_input_writes_nothing(tmp_path: Path,
     assert main(["battery", str(good), "--out", str(out), "--only", "nope-driver-only"]) == 2
     assert main(["battery", str(good), "--out", str(out), "--address", "127.0.0.1:1"]) == 2
     assert not out.exists()
+
+
+def test_units_start_longest_first_and_rows_keep_the_battery_order(tmp_path: Path) -> None:
+    from testbed.battery.runner import longest_first, units_of
+    from testbed.battery.spec import plan
+    from testbed.scenario import Mode
+
+    (tmp_path / "long.yaml").write_text(SCENARIO.format(
+        name="long", library="t_junction", manoeuvre="left", duration=20))
+    path = _battery(tmp_path, TWO_JOBS + "  - base: long.yaml\n")
+    battery, jobs = plan(path)
+    units = units_of(battery, jobs, tmp_path / "out", None, path)
+    order = longest_first(units)
+    assert sorted(u.key for u in order) == sorted(u.key for u in units)
+    costs = [(u.mode is Mode.ASSISTED, u.job.scenario.duration_s) for u in order]
+    assert costs == sorted(costs, reverse=True)
+    assert order[0].mode is Mode.ASSISTED
+    assert order[0].job.scenario.duration_s == 20
+    assert order[-1].mode is Mode.DRIVER_ONLY

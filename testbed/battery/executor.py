@@ -20,6 +20,7 @@ from __future__ import annotations
 import faulthandler
 import multiprocessing as mp
 import os
+import resource
 import signal
 import sys
 import tempfile
@@ -111,7 +112,9 @@ def summary_row(unit: Unit, summary: dict[str, Any], timing: dict[str, Any],
            "mpc_fallbacks": mpc.get("fallbacks", 0), "mpc_soft": mpc.get("soft", 0),
            "mpc_p50_ms": tmpc.get("p50_ms"), "mpc_p99_ms": tmpc.get("p99_ms"),
            "mpc_solve_ms": tmpc.get("solve_ms", []),
-           "wall_s": round(wall_s, 3)}
+           "wall_s": round(wall_s, 3),
+           # the worker's peak resident memory (Linux reports KiB); timing.parquet only
+           "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}
     for expert in ("variational", "odometry", "mixture"):
         e = pred.get(expert) or {}
         row[f"ade_{expert}_m"] = e.get("ade_m")

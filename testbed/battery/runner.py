@@ -43,6 +43,7 @@ from testbed.battery.regress import code_sha256
 from testbed.battery.spec import Battery, EpisodeJob, plan
 from testbed.errors import InputError
 from testbed.fileio import write_atomic
+from testbed.scenario import Mode
 
 EPISODES_DIR = "episodes"
 ROW = "row.json"
@@ -67,8 +68,9 @@ SCHEMA = pa.schema([
     ("fde_odometry_m", _F), ("ade_mixture_m", _F), ("fde_mixture_m", _F),
     ("out_dir", _S), ("rerun", _S),
 ])
-TIMING_SCHEMA = pa.schema([("key", _S), ("wall_s", _F), ("mpc_p50_ms", _F),
-                           ("mpc_p99_ms", _F), ("mpc_solve_ms", pa.list_(_F))])
+TIMING_SCHEMA = pa.schema([("key", _S), ("wall_s", _F), ("peak_rss_mb", _F),
+                           ("mpc_p50_ms", _F), ("mpc_p99_ms", _F),
+                           ("mpc_solve_ms", pa.list_(_F))])
 
 
 @dataclass(frozen=True, slots=True)
@@ -281,7 +283,7 @@ def run_battery(path: str | Path, out: str | Path, *, workers: int = 1,
         shutil.rmtree(u.out_dir, ignore_errors=True)
     progress = _Progress(len(units), len(done), list(done.values()))
     try:
-        for unit, row in _run(ex, todo):
+        for unit, row in _run(ex, longest_first(todo)):
             _store_row(unit, row)
             progress.update(row)
     finally:
@@ -293,6 +295,15 @@ def run_battery(path: str | Path, out: str | Path, *, workers: int = 1,
 
         page = write_report(out)
     return BatteryResult(out, rows, kpis, len(todo), len(done), page)
+
+
+def longest_first(units: list[Unit]) -> list[Unit]:
+    """The units in the order to start them: the expensive ones first (assisted before
+    driver-only, then the longer scenario first), so that the last units to finish are
+    short ones and no worker idles through a long tail. Results do not depend on it: each
+    unit is seeded on its own and the rows are consolidated in the battery's order."""
+    return sorted(units, key=lambda u: (u.mode is Mode.ASSISTED, u.job.scenario.duration_s),
+                  reverse=True)
 
 
 def _run(ex: Executor, units: list[Unit]) -> Iterator[tuple[Unit, dict[str, Any]]]:

@@ -219,7 +219,8 @@ def mpc_grid(horizons: Sequence[int] = (20, 30), road_users: Sequence[int] = (1,
             alternative (well under a minute).
 
     Returns:
-        One row per (solver, N, k), in that nesting order: ``solver`` (name), ``N``,
+        One row per (solver, N, k), in that nesting order: ``solver`` (name), ``default``
+        (the co-pilot's configuration), ``N``,
         ``road_users``, ``solves``, ``p50_ms``, ``p99_ms``, ``max_ms`` (wall-clock solve
         times; None when no tick had k users near), ``success_rate`` (share of solves
         with ``sol.ok``), ``soft_rate`` (share solved with a slack above ``slack_tol``),
@@ -255,6 +256,7 @@ def mpc_grid(horizons: Sequence[int] = (20, 30), road_users: Sequence[int] = (1,
                     series.append((c, users))
                 r = _solve_series(cfg, solver, series)
                 rows.append({"solver": r["solver"], "N": n, "road_users": k,
+                             "default": solver == CoPilotConfig().solver,
                              **{key: r[key] for key in ("solves", "p50_ms", "p99_ms",
                                                          "max_ms", "success_rate",
                                                          "soft_rate", "build_s")}})

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import enum
 import math
+import time
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -144,17 +145,22 @@ class ParallelAutonomy(CoPilot):
 
     def correct(self, world: WorldState, driver: DriverInput, control: AppliedControl
                 ) -> AppliedControl:
+        clock = time.perf_counter
+        t0 = clock()
         try:
             prediction: Prediction | None = self.predictor.predict(world, self._frame)
         except ValueError:  # non-finite sensor values the predictor refuses
             prediction = None
+        t1 = clock()
         self._frame = None
         self._driver = control
         ego = world.ego
         self.scorer.add(world.time_s, ego.x_m, ego.y_m, ego.heading_rad, prediction)
         risk = self.monitor.assess(world, prediction, control)
+        t2 = clock()
         decision = self.gate.decide(risk)
         self.decisions.append(decision)
+        t3 = clock()
         if decision.action is GateAction.INTERVENE:
             cmd = self._intervene(world, control, prediction)
         else:
@@ -165,6 +171,9 @@ class ParallelAutonomy(CoPilot):
             cmd = AppliedControl(min(max(control.road_wheel_angle_rad, -lock), lock),
                                  min(max(control.accel_mps2, lo), hi))
         self._prev = cmd
+        # wall-clock seconds of this tick's stages (benchmarks only; never in a summary)
+        self.last_stage_s = {"predictor": t1 - t0, "risk": t2 - t1, "gate": t3 - t2,
+                             "mpc": clock() - t3}
         return cmd
 
     def _intervene(self, world: WorldState, control: AppliedControl,

@@ -99,6 +99,9 @@ class EpisodeResult:
     #: wall-clock seconds of each tick's stages, [ticks, 5]:
     #: driver, sensors, co-pilot, world, metrics (TICK_STAGES)
     tick_stage_s: list[tuple[float, ...]] = field(default_factory=list)
+    #: wall-clock seconds of each tick's finer stages (same ticks as ``tick_stage_s``):
+    #: sim_step, sim_read, camera, log and, in assisted mode, predictor, risk, gate, mpc
+    tick_detail_s: list[dict[str, float]] = field(default_factory=list)
     #: the co-pilot's wall-clock figures (MPC solve times), for timing.json only
     copilot_timing: dict[str, object] = field(default_factory=dict)
 

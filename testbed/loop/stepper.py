@@ -105,6 +105,7 @@ class Stepper:
         self.timing = dict.fromkeys(("reset", "driver", "sensors", "copilot", "world",
                                      "metrics", "log"), 0.0)
         self.per_tick: list[tuple[float, ...]] = []
+        self.per_tick_detail: list[dict[str, float]] = []
         self._k = 0
         self._seg = 0
         self._s = 0.0
@@ -222,6 +223,11 @@ class Stepper:
             timing["world"] += t3 - tl
             timing["metrics"] += t4 - t3
             self.per_tick.append((ts - t0, t1 - ts, t2 - t1, t3 - tl, t4 - t3))
+            step_s, read_s = getattr(self.world, "last_step_s", (math.nan, math.nan))
+            self.per_tick_detail.append({
+                "sim_step": step_s, "sim_read": read_s,
+                "camera": getattr(self.sensors, "last_camera_s", 0.0), "log": tl - t2,
+                **getattr(self.copilot, "last_stage_s", {})})
             if self._s + 0.5 * state.ego.length_m >= setup.route.goal_s:
                 outcome = Outcome.GOAL
             elif self._k >= self.n_ticks:
@@ -280,6 +286,6 @@ class Stepper:
             "versions": _versions(str(scenario.backend)),
         }
         result = EpisodeResult(summary, ticks, self.others_trace, self._state, timing,
-                               self.per_tick)
+                               self.per_tick, self.per_tick_detail)
         result.copilot_timing = self.copilot.timing()
         return result

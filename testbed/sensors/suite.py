@@ -24,6 +24,7 @@ dropout wins over a stuck value, and a stuck value freezes what the bus delivere
 from __future__ import annotations
 
 import math
+import time
 from collections import deque
 from typing import TYPE_CHECKING, Generic, TypeVar
 
@@ -200,7 +201,10 @@ class SensorSuite:
 
         past_xy, past_t = self._past_in_ego_frame(world)
         faults = tuple(k.value for k in active)
+        t0 = time.perf_counter()
         images = self._rig.capture(world, faults) if self._rig is not None else None
+        #: wall-clock seconds of this tick's camera capture (benchmarks; 0 without cameras)
+        self.last_camera_s = time.perf_counter() - t0
         return SensorFrame(time_s=t, can=can, imu=imu, gnss=gnss, past_xy_ego=past_xy,
                            past_times_s=past_t, images=images, faults_active=faults)
 

@@ -314,8 +314,10 @@ class HighwayWorld(World):
         t1 = time.perf_counter()
         self._time = round(self._time + self._dt, 9)
         state = self._observe()
+        t2 = time.perf_counter()
         self.timing["highway_step"] += t1 - t0
-        self.timing["highway_read"] += time.perf_counter() - t1
+        self.timing["highway_read"] += t2 - t1
+        self.last_step_s = (t1 - t0, t2 - t1)  # this tick's (simulation step, state read)
         return state
 
     def _tidy(self, ego: _EgoVehicle | None) -> None:

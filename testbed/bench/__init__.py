@@ -1,0 +1,9 @@
+"""``testbed bench``: every performance figure of the project, measured on this machine.
+
+- :mod:`testbed.bench.loop`: closed-loop real-time factor and per-stage tick latency,
+  against raw libsumo stepping of the same traffic.
+- :mod:`testbed.bench.sensors`: the sensor suite with and without cameras.
+- :mod:`testbed.bench.predictor`: the online predictor.
+- :mod:`testbed.bench.battery`: battery throughput and parallel efficiency.
+- ``testbed.control.bench``: the MPC solvers; ``testbed.envs.bench``: the environments.
+"""
