@@ -257,3 +257,20 @@ def test_pedals_for_saturates_outside_limits(speed: float, excess: float) -> Non
     lo = -VP.max_brake_decel_mps2 - VP.resistance_at(speed)
     assert pedals_for(hi + excess, speed) == (1.0, 0.0)
     assert pedals_for(lo - excess, speed) == (0.0, 1.0)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(-50, 50), st.floats(-50, 50), st.floats(-4, 4), st.floats(0, 25),
+       st.floats(-0.6, 0.6), st.floats(-1, 1), st.floats(-9, 4),
+       st.lists(st.sampled_from([0.05, 0.1, 0.2]), min_size=1, max_size=30))
+def test_bicycle_positions_equal_repeated_steps_bit_for_bit(
+        x: float, y: float, h: float, v: float, delta0: float, delta: float, a: float,
+        steps: list[float]) -> None:
+    from testbed.sim.dynamics import bicycle_positions
+
+    state = EgoState(x, y, h, v, road_wheel_angle_rad=delta0)
+    control = AppliedControl(delta, a)
+    xs, ys, hs = bicycle_positions(state, control, steps)
+    for k, dt in enumerate(steps):
+        state = step_bicycle(state, control, dt)
+        assert (xs[k], ys[k], hs[k]) == (state.x_m, state.y_m, state.heading_rad)

@@ -11,7 +11,8 @@ same traffic are taken interleaved, so that a slow spell of a noisy machine hits
 References: plain libsumo stepping the same network, traffic and warm-up, reading every
 road user's state with getters (measured faster than subscriptions here), and raw
 highway-env ``intersection-v2`` with the configuration our highway world gives it. Our
-overhead is the ratio of the mean closed-loop tick to the mean reference tick.
+overhead is the ratio of the mean closed-loop tick to the mean reference tick, with and
+without the log stage (``ratio_to_raw``, ``ratio_to_raw_without_log``).
 """
 
 from __future__ import annotations
@@ -101,7 +102,10 @@ def _closed_loop(args: tuple[str, str, bool, int, float, str | None, float | Non
     return {
         "ticks": len(coarse), "road_users": float(np.mean([r.n_others for r in result.ticks])),
         "tick_mean_ms": float(ms["tick"].mean()),
+        "tick_mean_without_log_ms": float((ms["tick"] - ms["log"]).mean()),
         "real_time_factor": len(coarse) * sc.step_s / float(stages["tick"].sum()),
+        "real_time_factor_without_log": len(coarse) * sc.step_s / float(
+            (stages["tick"] - stages["log"]).sum()),
         "stages": {k: {"p50": float(np.percentile(v, 50)), "p99": float(np.percentile(v, 99)),
                        "mean": float(v.mean())} for k, v in ms.items()},
         "tick_max_ms": float(ms["tick"].max()),
@@ -179,16 +183,21 @@ def _median(rows: list[dict[str, Any]], key: str) -> float:
 
 def loop_figures(quick: bool = False, model: Path | None = None,
                  progress: Any = None) -> dict[str, Any]:
-    """Every closed-loop configuration and its raw reference: ``real_time_factor``,
-    ``road_users``, ``tick_ms_by_config`` (stage -> p50/p99/mean per configuration, median
-    over seeds), ``ratio_to_raw``, ``reference``, ``peak_rss_mb`` and ``mpc_solves``.
+    """Every closed-loop configuration and its raw reference: ``real_time_factor`` (the
+    loop with its MCAP log, as ``testbed run`` and batteries run it),
+    ``real_time_factor_without_log`` (the same ticks less the log stage: the loop as the
+    gymnasium environments run it), ``road_users``, ``tick_ms_by_config`` (stage ->
+    p50/p99/mean per configuration, median over seeds), ``ratio_to_raw`` and
+    ``ratio_to_raw_without_log``, ``reference``, ``peak_rss_mb`` and ``mpc_solves``.
     ``progress(name)`` is called before each configuration."""
     seeds = [0] if quick else [0, 1]
     duration = 4.0 if quick else 40.0
     warmup = 5.0 if quick else None  # None: the scenario's
     model = model if model is not None else DEFAULT_MODEL
-    out: dict[str, Any] = {"real_time_factor": {}, "road_users": {}, "tick_ms_by_config": {},
-                           "ratio_to_raw": {}, "reference": {}, "peak_rss_mb": {},
+    out: dict[str, Any] = {"real_time_factor": {}, "real_time_factor_without_log": {},
+                           "road_users": {}, "tick_ms_by_config": {},
+                           "ratio_to_raw": {}, "ratio_to_raw_without_log": {},
+                           "reference": {}, "peak_rss_mb": {},
                            "mpc_solves": {}, "omitted": {"highway-*-100": HIGHWAY_100_OMITTED},
                            "episodes": {"seeds": seeds, "duration_s": duration,
                                         "warmup_s": warmup or "the scenario's"}}
@@ -209,6 +218,8 @@ def loop_figures(quick: bool = False, model: Path | None = None,
                         raw_fn = _raw_sumo if backend == "sumo" else _raw_highway
                         raws.append(in_child(raw_fn, (str(path), seed, ticks, warmup)))
                 out["real_time_factor"][name] = round(_median(runs, "real_time_factor"), 2)
+                out["real_time_factor_without_log"][name] = round(
+                    _median(runs, "real_time_factor_without_log"), 2)
                 out["road_users"][name] = round(_median(runs, "road_users"), 1)
                 out["peak_rss_mb"][name] = round(max(r["peak_rss_mb"] for r in runs), 1)
                 out["mpc_solves"][name] = sum(r["mpc_solves"] for r in runs)
@@ -217,6 +228,8 @@ def loop_figures(quick: bool = False, model: Path | None = None,
                         for q in ("p50", "p99", "mean")} for k in STAGES}
                 out["tick_ms_by_config"][name]["tick_mean_ms"] = round(
                     _median(runs, "tick_mean_ms"), 4)
+                out["tick_ms_by_config"][name]["tick_mean_without_log_ms"] = round(
+                    _median(runs, "tick_mean_without_log_ms"), 4)
                 out["tick_ms_by_config"][name]["tick_max_ms"] = round(
                     max(r["tick_max_ms"] for r in runs), 3)
                 solved = [r["mpc_solve_p99_ms"] for r in runs
@@ -231,6 +244,8 @@ def loop_figures(quick: bool = False, model: Path | None = None,
         for mode in MODES:
             for cameras in (False, True):
                 name = config_name(backend, mode, cameras, n)
-                out["ratio_to_raw"][name] = round(
-                    out["tick_ms_by_config"][name]["tick_mean_ms"] / raw_tick, 3)
+                t = out["tick_ms_by_config"][name]
+                out["ratio_to_raw"][name] = round(t["tick_mean_ms"] / raw_tick, 3)
+                out["ratio_to_raw_without_log"][name] = round(
+                    t["tick_mean_without_log_ms"] / raw_tick, 3)
     return out

@@ -5,15 +5,19 @@ The JSON's top-level keys:
 - ``machine``: CPU model, cores, load before the run, versions of Python and of every
   library the figures depend on.
 - ``real_time_factor``: configuration ``BACKEND-MODE-CAMERAS-N`` -> simulated seconds per
-  wall second of the closed loop on one core (:mod:`testbed.bench.loop`); ``road_users``
-  the mean number of background road users of each.
+  wall second of the closed loop on one core, writing its MCAP log as ``testbed run`` does
+  (:mod:`testbed.bench.loop`); ``real_time_factor_without_log`` the same ticks less the
+  log stage (the loop as the gymnasium environments run it); ``road_users`` the mean
+  number of background road users of each. highway-env has no configuration at about
+  100 road users (``omitted`` says why).
 - ``tick_ms``: stage -> ``p50``/``p99``/``mean`` of the headline configuration
   (``sumo-assisted-cameras-20``); ``tick_ms_by_config`` the same for every configuration.
   Stages: driver, sensors (camera included), camera, predictor, risk, gate, mpc, log,
   sim_step, sim_read, world (our world step: the ego, the simulator, the reads), metrics,
   tick (the sum).
 - ``budget``: the worst assisted configuration's p99 tick against the 100 ms budget.
-- ``ratio_to_raw``: mean closed-loop tick over the raw simulator's tick, same traffic.
+- ``ratio_to_raw`` (and ``ratio_to_raw_without_log``): mean closed-loop tick over the raw
+  simulator's tick, same traffic.
 - ``mpc``: rows ``{N, road_users, solver, p50_ms, p99_ms, success_rate, ...}``
   (``testbed.control.bench.mpc_grid``).
 - ``predictor``: ``batch_1`` latency, ``batch_256`` throughput, ``training`` throughput.
@@ -86,15 +90,21 @@ def _throughput(args: tuple[str | None, bool]) -> dict[str, Any]:
 def targets(result: dict[str, Any]) -> list[dict[str, Any]]:
     """The project's performance claims, each with this run's figure."""
     rtf, ratio = result["real_time_factor"], result["ratio_to_raw"]
+    rtf_nolog, ratio_nolog = (result["real_time_factor_without_log"],
+                              result["ratio_to_raw_without_log"])
+    do100, do20 = "sumo-driver-only-nocameras-100", "sumo-driver-only-nocameras-20"
     rows = [
-        ("assisted SUMO, 3 cameras, about 20 road users: real-time factor on one core",
-         rtf.get(HEADLINE), ">=", 15.0),
-        ("driver-only SUMO, no cameras, about 100 road users: real-time factor",
-         rtf.get("sumo-driver-only-nocameras-100"), ">=", 100.0),
-        ("driver-only tick over raw libsumo (step + reads), about 100 road users",
-         ratio.get("sumo-driver-only-nocameras-100"), "<=", 2.0),
-        ("driver-only tick over raw libsumo (step + reads), about 20 road users",
-         ratio.get("sumo-driver-only-nocameras-20"), "<=", 2.0),
+        ("assisted SUMO, 3 cameras, about 20 road users: real-time factor on one core "
+         "(with the MCAP log)", rtf.get(HEADLINE), ">=", 15.0),
+        ("the same without the log stage", rtf_nolog.get(HEADLINE), ">=", 15.0),
+        ("driver-only SUMO, no cameras, about 100 road users: real-time factor "
+         "(with the MCAP log)", rtf.get(do100), ">=", 100.0),
+        ("the same without the log stage", rtf_nolog.get(do100), ">=", 100.0),
+        ("driver-only tick over raw libsumo (step + reads), about 100 road users, "
+         "without the log stage", ratio_nolog.get(do100), "<=", 2.0),
+        ("the same with the MCAP log", ratio.get(do100), "<=", 2.0),
+        ("driver-only tick over raw libsumo, about 20 road users, without the log stage",
+         ratio_nolog.get(do20), "<=", 2.0),
         (f"worst assisted p99 tick ({result['budget']['worst_config']}) [ms]",
          result["budget"]["worst_p99_ms"], "<=", BUDGET_MS),
     ]
@@ -170,13 +180,16 @@ def summary_md(r: dict[str, Any]) -> str:
               f"{'-' if t['met'] is None else 'yes' if t['met'] else 'no'} |"
               for t in r["targets"]]
     lines += ["", "## Closed loop (one core)", "",
-              "| configuration | road users | real-time factor | mean tick [ms] | p99 tick "
-              "[ms] | x raw simulator | peak RSS [MB] |", "|---|---|---|---|---|---|---|"]
+              "| configuration | road users | real-time factor | without log | mean tick "
+              "[ms] | p99 tick [ms] | x raw simulator | without log | peak RSS [MB] |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for name, rtf in r["real_time_factor"].items():
         t = r["tick_ms_by_config"][name]
         lines.append(f"| {name} | {r['road_users'][name]:.0f} | {rtf:.1f}x | "
+                     f"{r['real_time_factor_without_log'][name]:.1f}x | "
                      f"{t['tick_mean_ms']:.2f} | {t['tick']['p99']:.2f} | "
                      f"{r['ratio_to_raw'][name]:.2f} | "
+                     f"{r['ratio_to_raw_without_log'][name]:.2f} | "
                      f"{r['memory']['closed_loop_peak_rss_mb'][name]:.0f} |")
     lines += ["", f"## Tick stages of {HEADLINE} [ms]", "", "| stage | p50 | p99 | mean |",
               "|---|---|---|---|"]

@@ -17,7 +17,7 @@ from testbed.control.motion import (
     sanitise_users,
 )
 from testbed.datatypes import AppliedControl, FloatArray, Prediction, Risk, WorldState
-from testbed.sim.dynamics import DEFAULT_VEHICLE, VehicleParams, step_bicycle
+from testbed.sim.dynamics import DEFAULT_VEHICLE, VehicleParams, bicycle_positions
 from testbed.sim.geometry import boxes_overlap, time_to_collision
 
 #: boxes_overlap broadcasts over its first box too (typed for scalars).
@@ -69,15 +69,10 @@ def _finite_prediction(p: Prediction | None) -> bool:
 def hold_rollout(world: WorldState, control: AppliedControl, horizons_s: FloatArray,
                  vp: VehicleParams = DEFAULT_VEHICLE) -> tuple[FloatArray, FloatArray]:
     """Map-frame ego box centres [H, 2] and headings [H] with ``control`` held."""
-    state = world.ego
-    xy, heading = np.empty((len(horizons_s), 2)), np.empty(len(horizons_s))
-    t_prev = 0.0
-    for k, t in enumerate(horizons_s.tolist()):
-        state = step_bicycle(state, control, t - t_prev, vp)
-        t_prev = t
-        xy[k] = state.x_m, state.y_m
-        heading[k] = state.heading_rad
-    return xy, heading
+    times = horizons_s.tolist()
+    steps = [t - t_prev for t, t_prev in zip(times, [0.0, *times[:-1]], strict=True)]
+    xs, ys, hs = bicycle_positions(world.ego, control, steps, vp)
+    return np.stack([np.array(xs), np.array(ys)], axis=-1), np.array(hs)
 
 
 @dataclass
@@ -120,10 +115,8 @@ class RiskMonitor:
         """[K, H, M] overlap of K ego trajectories ([K, H, 2], [K, H]) with the users."""
         m = self.config.margin_m
         e = world.ego
-        return _overlap(xy[..., 0, None], xy[..., 1, None], heading[..., None],
-                             e.length_m + m, e.width_m + m,
-                             np.swapaxes(fc.xy_m, 0, 1), np.swapaxes(fc.heading_rad, 0, 1),
-                             fc.length_m + m, fc.width_m + m)
+        return overlaps(xy, heading, e.length_m + m, e.width_m + m, fc.xy_m, fc.heading_rad,
+                        fc.length_m + m, fc.width_m + m)
 
     def assess(self, world: WorldState, prediction: Prediction | None,
                control: AppliedControl) -> Risk:
@@ -205,6 +198,38 @@ class RiskMonitor:
         return time_to_collision(e.x_m, e.y_m, e.heading_rad, e.speed_mps, e.length_m,
                                  e.width_m, xy, heading, speed, length, width,
                                  self.config.ttc_horizon_s)
+
+
+def overlaps(xy: FloatArray, heading: FloatArray, length: float, width: float,
+             users_xy: FloatArray, users_heading: FloatArray, users_length: FloatArray,
+             users_width: FloatArray) -> np.ndarray:
+    """[K, H, M]: whether the ego's box on each of K trajectories ([K, H, 2] centres,
+    [K, H] headings) overlaps each of M road users' boxes ([M, H, 2], [M, H], [M], [M])
+    at each of H horizons.
+
+    Exactly the separating-axis test of every (k, h, m), computed only where it can be
+    true: a (horizon, user) pair whose bounding circle stays clear of the box around all K
+    ego positions at that horizon (widened by the ego's bounding circle) cannot overlap.
+    """
+    k, h = xy.shape[:2]
+    out = np.zeros((k, h, len(users_xy)), dtype=bool)
+    if len(users_xy) == 0:
+        return out
+    # half diagonals, a hair wider so that rounding never drops a touching pair
+    r = 0.5 * math.hypot(length, width) + 1e-6
+    r_users = 0.5 * np.hypot(users_length, users_width) + 1e-6  # [M]
+    lo = xy.min(axis=0) - r  # [H, 2]
+    hi = xy.max(axis=0) + r
+    u = users_xy[:, :h]  # [M, H, 2]
+    ru = r_users[:, None, None]
+    near = np.all((u + ru >= lo[None]) & (u - ru <= hi[None]), axis=-1)  # [M, H]
+    mi, hi_idx = np.nonzero(near)
+    if len(mi) == 0:
+        return out
+    out[:, hi_idx, mi] = _overlap(xy[:, hi_idx, 0], xy[:, hi_idx, 1], heading[:, hi_idx],
+                                  length, width, u[mi, hi_idx], users_heading[mi, hi_idx],
+                                  users_length[mi], users_width[mi])
+    return out
 
 
 def _followers(world: WorldState, xy: FloatArray, heading: FloatArray) -> np.ndarray:

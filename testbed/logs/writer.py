@@ -218,6 +218,11 @@ def _sensor_fields(value: CanFrame | ImuFrame | GnssFrame) -> dict[str, Any]:
     return out
 
 
+#: One encoder for every message (json.dumps with options builds a new one per call);
+#: Foxglove's JSON parser refuses NaN/Infinity, so they raise here.
+_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+
+
 def encode_jpeg(image_rgb: npt.NDArray[np.uint8], quality: int = 90) -> bytes:
     """JPEG bytes of an RGB uint8 [H, W, 3] image (deterministic for equal input)."""
     if image_rgb.dtype != np.uint8 or image_rgb.ndim != 3 or image_rgb.shape[2] != 3:
@@ -291,7 +296,7 @@ class EpisodeLogWriter:
         if self._closed:
             raise LogError(f"{self.partial}: write after close")
         try:
-            data = json.dumps(message, separators=(",", ":"), allow_nan=False).encode()
+            data = _ENCODER.encode(message).encode()
         except ValueError as err:  # Foxglove's JSON parser refuses NaN/Infinity too
             raise LogError(f"{self.partial}: {topic}: non-finite number in message") from err
         channel_id = self._channel(topic, schema_name)

@@ -270,11 +270,14 @@ class TrajectoryModel:
     def _past_projection(self, past_t: FloatArray) -> FloatArray:
         """[degree + 1, T] least-squares projection onto the past basis at times past_t,
         kept for the next tick: online, the past window has the same times every tick."""
-        key = past_t.tobytes()
+        # The times are ticks minus now in floating point: the same window differs in the
+        # last bits from tick to tick, so the key (and the basis) is taken at microseconds.
+        t = np.round(np.asarray(past_t, dtype=np.float64), 6)
+        key = t.tobytes()
         if self._past_solver is None or self._past_solver[0] != key:
-            basis = self.spec.past_basis.matrix(past_t)  # [T, degree + 1]
+            basis = self.spec.past_basis.matrix(t)  # [T, degree + 1]
             # validates like past_coefficients (enough distinct times, finite)
-            past_coefficients(self.spec, np.zeros((1, len(past_t), 2)), past_t)
+            past_coefficients(self.spec, np.zeros((1, len(t), 2)), t)
             self._past_solver = (key, np.asarray(np.linalg.pinv(basis), dtype=np.float64))
         return self._past_solver[1]
 

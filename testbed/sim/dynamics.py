@@ -134,3 +134,43 @@ def step_bicycle(state: EgoState, control: AppliedControl, dt: float,
         length_m=vp.length_m,
         width_m=vp.width_m,
     )
+
+
+def bicycle_positions(state: EgoState, control: AppliedControl, steps_s: list[float],
+                      vp: VehicleParams = DEFAULT_VEHICLE) -> tuple[list[float], list[float],
+                                                                     list[float]]:
+    """x, y and heading after each of the consecutive ``steps_s`` under ``control`` held:
+    the same arithmetic as repeated :func:`step_bicycle` (bit for bit), without building a
+    state per step (the risk monitor's held-input rollout runs it every tick)."""
+    lock, wb, d = vp.max_road_wheel_angle_rad, vp.wheelbase_m, vp.rear_axle_to_centre_m
+    delta_cmd = min(max(control.road_wheel_angle_rad, -lock), lock)
+    a = control.accel_mps2
+    x, y, h0 = state.x_m, state.y_m, state.heading_rad
+    delta, v0 = state.road_wheel_angle_rad, state.speed_mps
+    xs, ys, hs = [], [], []
+    for dt in steps_s:
+        max_step = vp.max_road_wheel_rate_radps * dt
+        delta = delta + min(max(delta_cmd - delta, -max_step), max_step)
+        if a < 0.0 and v0 + a * dt < 0.0:
+            t_move = v0 / -a
+            arc = 0.5 * v0 * t_move
+            v1 = 0.0
+        else:
+            arc = v0 * dt + 0.5 * a * dt * dt
+            v1 = v0 + a * dt
+        kappa = math.tan(delta) / wb
+        xr = x - d * math.cos(h0)
+        yr = y - d * math.sin(h0)
+        dh = kappa * arc
+        if abs(dh) < 1e-9:
+            xr += arc * math.cos(h0 + 0.5 * dh)
+            yr += arc * math.sin(h0 + 0.5 * dh)
+        else:
+            xr += (math.sin(h0 + dh) - math.sin(h0)) / kappa
+            yr -= (math.cos(h0 + dh) - math.cos(h0)) / kappa
+        h1 = h0 + dh
+        x, y, h0, v0 = xr + d * math.cos(h1), yr + d * math.sin(h1), _wrap(h1), v1
+        xs.append(x)
+        ys.append(y)
+        hs.append(h0)
+    return xs, ys, hs
