@@ -85,20 +85,13 @@ def _wrap(angle: float) -> float:
     return math.atan2(math.sin(angle), math.cos(angle))
 
 
-def step_bicycle(state: EgoState, control: AppliedControl, dt: float,
-                 vp: VehicleParams = DEFAULT_VEHICLE) -> EgoState:
-    """Advance the ego by ``dt`` under ``control`` (held constant over the tick).
-
-    Steering is slew-rate and lock limited; speed never goes below zero (a car braking
-    to a stop stays stopped instead of reversing).
-    """
+def _advance(x: float, y: float, h0: float, delta: float, v0: float, delta_cmd: float,
+             a: float, dt: float, vp: VehicleParams
+             ) -> tuple[float, float, float, float, float, float]:
+    """One bicycle step from the centre pose: (x, y, unwrapped heading, road-wheel angle,
+    speed, heading change). ``delta_cmd`` is already lock-limited."""
     max_step = vp.max_road_wheel_rate_radps * dt
-    delta_cmd = min(max(control.road_wheel_angle_rad, -vp.max_road_wheel_angle_rad),
-                    vp.max_road_wheel_angle_rad)
-    delta = state.road_wheel_angle_rad + min(max(delta_cmd - state.road_wheel_angle_rad,
-                                                 -max_step), max_step)
-    a = control.accel_mps2
-    v0 = state.speed_mps
+    delta = delta + min(max(delta_cmd - delta, -max_step), max_step)
     if a < 0.0 and v0 + a * dt < 0.0:
         t_move = v0 / -a
         arc = 0.5 * v0 * t_move
@@ -109,9 +102,8 @@ def step_bicycle(state: EgoState, control: AppliedControl, dt: float,
     kappa = math.tan(delta) / vp.wheelbase_m
     # Integrate the rear-axle point, which is what the bicycle's curvature refers to.
     d = vp.rear_axle_to_centre_m
-    h0 = state.heading_rad
-    xr = state.x_m - d * math.cos(h0)
-    yr = state.y_m - d * math.sin(h0)
+    xr = x - d * math.cos(h0)
+    yr = y - d * math.sin(h0)
     dh = kappa * arc
     if abs(dh) < 1e-9:
         xr += arc * math.cos(h0 + 0.5 * dh)
@@ -120,11 +112,30 @@ def step_bicycle(state: EgoState, control: AppliedControl, dt: float,
         xr += (math.sin(h0 + dh) - math.sin(h0)) / kappa
         yr -= (math.cos(h0 + dh) - math.cos(h0)) / kappa
     h1 = h0 + dh
+    return xr + d * math.cos(h1), yr + d * math.sin(h1), h1, delta, v1, dh
+
+
+def _lock(control: AppliedControl, vp: VehicleParams) -> float:
+    return min(max(control.road_wheel_angle_rad, -vp.max_road_wheel_angle_rad),
+               vp.max_road_wheel_angle_rad)
+
+
+def step_bicycle(state: EgoState, control: AppliedControl, dt: float,
+                 vp: VehicleParams = DEFAULT_VEHICLE) -> EgoState:
+    """Advance the ego by ``dt`` under ``control`` (held constant over the tick).
+
+    Steering is slew-rate and lock limited; speed never goes below zero (a car braking
+    to a stop stays stopped instead of reversing).
+    """
+    v0 = state.speed_mps
+    x, y, h1, delta, v1, dh = _advance(state.x_m, state.y_m, state.heading_rad,
+                                       state.road_wheel_angle_rad, v0, _lock(control, vp),
+                                       control.accel_mps2, dt, vp)
     yaw_rate = dh / dt
     return replace(
         state,
-        x_m=xr + d * math.cos(h1),
-        y_m=yr + d * math.sin(h1),
+        x_m=x,
+        y_m=y,
         heading_rad=_wrap(h1),
         speed_mps=v1,
         yaw_rate_radps=yaw_rate,
@@ -140,37 +151,16 @@ def bicycle_positions(state: EgoState, control: AppliedControl, steps_s: list[fl
                       vp: VehicleParams = DEFAULT_VEHICLE) -> tuple[list[float], list[float],
                                                                      list[float]]:
     """x, y and heading after each of the consecutive ``steps_s`` under ``control`` held:
-    the same arithmetic as repeated :func:`step_bicycle` (bit for bit), without building a
-    state per step (the risk monitor's held-input rollout runs it every tick)."""
-    lock, wb, d = vp.max_road_wheel_angle_rad, vp.wheelbase_m, vp.rear_axle_to_centre_m
-    delta_cmd = min(max(control.road_wheel_angle_rad, -lock), lock)
-    a = control.accel_mps2
-    x, y, h0 = state.x_m, state.y_m, state.heading_rad
-    delta, v0 = state.road_wheel_angle_rad, state.speed_mps
+    repeated :func:`step_bicycle` (bit for bit) without building a state per step (the
+    risk monitor's held-input rollout runs it every tick)."""
+    delta_cmd, a = _lock(control, vp), control.accel_mps2
+    x, y, h, delta, v = (state.x_m, state.y_m, state.heading_rad, state.road_wheel_angle_rad,
+                         state.speed_mps)
     xs, ys, hs = [], [], []
     for dt in steps_s:
-        max_step = vp.max_road_wheel_rate_radps * dt
-        delta = delta + min(max(delta_cmd - delta, -max_step), max_step)
-        if a < 0.0 and v0 + a * dt < 0.0:
-            t_move = v0 / -a
-            arc = 0.5 * v0 * t_move
-            v1 = 0.0
-        else:
-            arc = v0 * dt + 0.5 * a * dt * dt
-            v1 = v0 + a * dt
-        kappa = math.tan(delta) / wb
-        xr = x - d * math.cos(h0)
-        yr = y - d * math.sin(h0)
-        dh = kappa * arc
-        if abs(dh) < 1e-9:
-            xr += arc * math.cos(h0 + 0.5 * dh)
-            yr += arc * math.sin(h0 + 0.5 * dh)
-        else:
-            xr += (math.sin(h0 + dh) - math.sin(h0)) / kappa
-            yr -= (math.cos(h0 + dh) - math.cos(h0)) / kappa
-        h1 = h0 + dh
-        x, y, h0, v0 = xr + d * math.cos(h1), yr + d * math.sin(h1), _wrap(h1), v1
+        x, y, h1, delta, v, _ = _advance(x, y, h, delta, v, delta_cmd, a, dt, vp)
+        h = _wrap(h1)
         xs.append(x)
         ys.append(y)
-        hs.append(h0)
+        hs.append(h)
     return xs, ys, hs
