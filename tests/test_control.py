@@ -223,6 +223,18 @@ def test_mpc_without_conflict_keeps_the_driver_input() -> None:
     assert sol.command.accel_mps2 == pytest.approx(control.accel_mps2, abs=1e-3)
 
 
+def test_fatrop_solves_from_the_first_call() -> None:
+    from testbed.control.mpc import FATROP_WARM
+
+    mpc = Mpc(NO_DEADLINE, solver=FATROP_WARM)  # fresh: no warm start yet
+    world, driver = safe_cruise()
+    control = powertrain(driver, world.ego.speed_mps)
+    ref = np.tile([0.0, control.accel_mps2], (DEFAULT_MPC.steps, 1))
+    sol = mpc.solve(world.ego, control, ref, RiskMonitor().forecast(world, TIMES))
+    assert sol.ok, sol.solver_status
+    assert sol.command.accel_mps2 == pytest.approx(control.accel_mps2, abs=1e-3)
+
+
 def test_commands_stay_finite_for_a_stopped_ego(copilot: ParallelAutonomy) -> None:
     copilot.reset()
     world, driver = left_turn_conflict()

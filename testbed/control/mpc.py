@@ -209,9 +209,11 @@ def _solver_opts(cfg: MpcConfig, s: SolverConfig) -> dict[str, Any]:
         opts.update(_ipopt_opts(cfg, s))
     elif s.plugin == "fatrop":
         opts.update({"structure_detection": "auto", "expand": True, "debug": False,
+                     # no "warm_start_init_point": with it every fresh MPC's first solve
+                     # failed ("Fatrop option not supported"); the warm start is the x0
+                     # passed with each call
                      "fatrop": {"print_level": 0, "max_iter": s.max_iter, "tol": 1e-6,
-                                "mu_init": 1e-3 if s.warm_start else 1e-1,
-                                "warm_start_init_point": s.warm_start}})
+                                "mu_init": 1e-3 if s.warm_start else 1e-1}})
     else:
         opts.update({"qpsol": s.qpsol, "max_iter": s.max_iter, "print_header": False,
                      "print_iteration": False, "print_status": False,
