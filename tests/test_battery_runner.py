@@ -160,6 +160,9 @@ def test_poisoned_network_crashes_one_worker_and_the_battery_goes_on(tmp_path: P
     assert {r["scenario"] for r in failed} == {"poisoned"}
     for r in failed:
         assert "SIGSEGV" in r["error"], r["error"]
+        # faulthandler's Python stack says where it died
+        assert "Segmentation fault" in r["error_detail"], r["error_detail"]
+        assert "_start_sumo" in r["error_detail"]
     assert all(r["outcome"] for r in rows if not r["failed"])
     assert res.kpis["overall"]["failed_episodes"] == 2
     assert res.kpis["overall"]["pairs"] == 2

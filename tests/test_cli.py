@@ -443,3 +443,16 @@ def test_rerun_into_existing_out_replaces_files(tmp_path: Path, cache_dir: Path)
     assert proc.returncode == 0, proc.stderr
     assert json.loads((out / "summary.json").read_text())["seed"] == 1
     assert (out / "notes.txt").read_text() == "mine"
+
+
+def test_run_on_a_network_that_crashes_sumo_says_where(tmp_path: Path) -> None:
+    data = Path(__file__).parent / "data"
+    sc = tmp_path / "poisoned.yaml"
+    sc.write_text(f"name: poisoned\nnetwork: {{file: {data / 'poisoned_intlanes.net.xml'}}}\n"
+                  "ego: {entry: S2C, exit: C2W}\ndriver: {profile: attentive}\n"
+                  "sensors: {cameras: false}\nduration_s: 10\n")
+    res = subprocess.run([sys.executable, "-m", "testbed.cli", "run", str(sc), "--out",
+                          str(tmp_path / "out")], capture_output=True, text=True, timeout=300)
+    assert res.returncode != 0
+    assert "Segmentation fault" in res.stderr
+    assert "sumo" in res.stderr  # the Python stack names where it died

@@ -159,8 +159,9 @@ def _child(unit: Unit, conn: Connection, stderr_path: str,
     os.dup2(fd, 2)
     sys.stderr = os.fdopen(2, "w", buffering=1, closefd=False)
     # A fatal signal (libsumo's SIGSEGV) dumps the Python stack into that file too, so the
-    # failed row's detail says where it died.
-    faulthandler.enable(sys.stderr)
+    # failed row's detail says where it died: through its own descriptor, because SUMO's
+    # start-up runs with descriptor 2 redirected into a temporary file.
+    faulthandler.enable(os.fdopen(fd, "w"))
     try:
         row = fn(unit)
     except BaseException as exc:  # anything that escapes fn
@@ -169,14 +170,23 @@ def _child(unit: Unit, conn: Connection, stderr_path: str,
     conn.close()
 
 
-def _tail(path: str, n: int = 2000) -> str:
+def _tail(path: str, n: int = 3000) -> str:
+    """What a worker's stderr says about its end: faulthandler's report of a fatal signal
+    (innermost frames first, without its list of loaded extension modules) when there is
+    one, else the last ``n`` characters."""
     try:
         with open(path, "rb") as fh:
             fh.seek(0, os.SEEK_END)
-            fh.seek(max(0, fh.tell() - n))
-            return fh.read().decode("utf-8", "replace")
+            fh.seek(max(0, fh.tell() - 20 * n))
+            text = fh.read().decode("utf-8", "replace")
     except OSError:
         return ""
+    text = "".join(ln for ln in text.splitlines(keepends=True)
+                   if not ln.startswith("Extension modules:"))
+    fatal = text.rfind("Fatal Python error")
+    if fatal >= 0:  # a crash: its report, innermost frames first
+        return text[fatal:fatal + n]
+    return text[-n:]
 
 
 def _death_cause(exitcode: int | None) -> str:
