@@ -57,9 +57,12 @@ TWO_JOBS = """  - base: signalised.yaml
 """
 
 
-def test_battery_writes_rows_kpis_and_episode_files(tmp_path: Path) -> None:
+def test_battery_writes_rows_kpis_and_episode_files(tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
     path = _battery(tmp_path / "b", TWO_JOBS)
     res = run_battery(path, tmp_path / "out", workers=2, report=False)
+    # no terminal: plain progress lines instead of the bar, the last one at the end
+    assert "battery: 4/4 episodes (collisions " in capsys.readouterr().err
     out = tmp_path / "out"
     table = pq.read_table(out / "episodes.parquet")
     assert table.schema.equals(SCHEMA)

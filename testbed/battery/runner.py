@@ -27,6 +27,7 @@ import os
 import shlex
 import shutil
 import sys
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -207,7 +208,11 @@ def consolidate(out: Path, units: list[Unit], head: dict[str, Any]
 
 
 class _Progress:
-    """The progress bar with live counts (ETA from tqdm)."""
+    """The progress bar with live counts (ETA from tqdm). Without a terminal (a log file,
+    CI) tqdm stays quiet, so a plain line goes to stderr instead, at most every
+    ``LINE_EVERY_S`` seconds and at the end."""
+
+    LINE_EVERY_S = 15.0
 
     def __init__(self, total: int, initial: int, rows: list[dict[str, Any]]) -> None:
         self.bar = tqdm(total=total, initial=initial, desc="battery", unit="ep",
@@ -216,6 +221,8 @@ class _Progress:
         for r in rows:
             self._count(r)
         self.bar.set_postfix(self.counts)
+        self.total, self.done, self.initial = total, initial, initial
+        self._t0 = self._last = time.monotonic()
 
     def _count(self, row: dict[str, Any]) -> None:
         if row.get("failed"):
@@ -228,6 +235,17 @@ class _Progress:
         self._count(row)
         self.bar.set_postfix(self.counts)
         self.bar.update()
+        self.done += 1
+        now = time.monotonic()
+        if self.bar.disable and (now - self._last >= self.LINE_EVERY_S
+                                 or self.done == self.total):
+            self._last = now
+            ran = self.done - self.initial
+            eta = (now - self._t0) / ran * (self.total - self.done)
+            counts = ", ".join(f"{k} {v}" for k, v in self.counts.items())
+            print(f"battery: {self.done}/{self.total} episodes ({counts}), "
+                  f"{now - self._t0:.0f} s, about {eta:.0f} s left", file=sys.stderr,
+                  flush=True)
 
     def close(self) -> None:
         self.bar.close()
