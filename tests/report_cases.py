@@ -28,7 +28,7 @@ driver: {{profile: distracted}}
 duration_s: 20
 """
 SEED = 5
-TIMING_COLUMNS = ("wall_s", "mpc_p50_ms", "mpc_p99_ms", "mpc_solve_ms")
+TIMING_COLUMNS = ("wall_s", "peak_rss_mb", "mpc_p50_ms", "mpc_p99_ms", "mpc_solve_ms")
 _BUILT: dict[str, Path] = {}
 
 

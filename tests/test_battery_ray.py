@@ -26,7 +26,7 @@ ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'test
 from testbed.battery.ray_executor import RayExecutor  # noqa: E402 - needs ray
 
 #: Wall-clock columns (and the folder) differ between two runs of the same unit.
-CLOCK = {"wall_s", "mpc_p50_ms", "mpc_p99_ms", "mpc_solve_ms", "out_dir"}
+CLOCK = {"wall_s", "peak_rss_mb", "mpc_p50_ms", "mpc_p99_ms", "mpc_solve_ms", "out_dir"}
 
 
 @pytest.fixture(autouse=True)

@@ -49,8 +49,8 @@ from testbed.scenario import Mode
 EPISODES_DIR = "episodes"
 ROW = "row.json"
 HEAD = "battery.json"
-#: Row columns that depend on the machine's wall clock (kept out of episodes.parquet).
-TIMING_COLUMNS = ("wall_s", "mpc_p50_ms", "mpc_p99_ms", "mpc_solve_ms")
+#: Row columns that depend on the machine (wall clock, memory): kept out of episodes.parquet.
+TIMING_COLUMNS = ("wall_s", "peak_rss_mb", "mpc_p50_ms", "mpc_p99_ms", "mpc_solve_ms")
 
 _F, _I, _S, _B = pa.float64(), pa.int64(), pa.string(), pa.bool_()
 #: ``episodes.parquet``: one row per episode (unit) and mode, in battery order.
