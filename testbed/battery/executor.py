@@ -160,7 +160,10 @@ def _child(unit: Unit, conn: Connection, stderr_path: str,
     sys.stderr = os.fdopen(2, "w", buffering=1, closefd=False)
     # A fatal signal (libsumo's SIGSEGV) dumps the Python stack into that file too, so the
     # failed row's detail says where it died: through its own descriptor, because SUMO's
-    # start-up runs with descriptor 2 redirected into a temporary file.
+    # start-up runs with descriptor 2 redirected into a temporary file. Disabled first:
+    # enable() on an enabled handler only swaps the file, and a library of the parent
+    # (Ray's core worker) may have replaced the signal handlers since it was enabled.
+    faulthandler.disable()
     faulthandler.enable(os.fdopen(fd, "w"))
     try:
         row = fn(unit)
