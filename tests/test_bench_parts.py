@@ -8,9 +8,9 @@ import math
 
 import pytest
 
-from testbed.bench.predictor_throughput import predictor_throughput
 from testbed.control.bench import mpc_grid
 from testbed.control.copilot import CoPilotConfig
+from testbed.predict.throughput import predictor_throughput
 
 
 @pytest.fixture(scope="module")

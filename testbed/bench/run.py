@@ -80,7 +80,7 @@ def _mpc_rows(quick: bool) -> list[dict[str, Any]]:
 
 
 def _throughput(args: tuple[str | None, bool]) -> dict[str, Any]:
-    from testbed.bench.predictor_throughput import predictor_throughput
+    from testbed.predict.throughput import predictor_throughput
 
     model, quick = args
     one_core()

@@ -249,6 +249,19 @@ def state_digest(net: torch.nn.Module) -> str:
     return h.hexdigest()
 
 
+def train_step(model: TrajectoryModel, net: torch.nn.Module, loss_fn: Loss,
+               opt: torch.optim.Optimizer, inputs: PredictorInputs, target: torch.Tensor,
+               future: torch.Tensor) -> torch.Tensor:
+    """One optimiser step of ``net`` on a batch: the mean loss (missing CAN/IMU values
+    imputed), backward, gradient norm clipped at 10, ``opt.step()``; returns the loss."""
+    loss = loss_fn(model, impute_missing(model, inputs), target, future).mean()
+    opt.zero_grad()
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
+    opt.step()
+    return loss
+
+
 def _epochs(model: TrajectoryModel, net: torch.nn.Module, loss_fn: Loss, train: Prepared,
             val: Prepared, cfg: TrainConfig, ckpt: Path, label: str, stage_seed: int,
             depends_on: str = "") -> dict[str, Any]:
@@ -285,11 +298,7 @@ def _epochs(model: TrajectoryModel, net: torch.nn.Module, loss_fn: Loss, train: 
             if len(idx) < 2:  # batch norm needs two samples
                 continue
             inputs, target, future = train.batch(idx)
-            loss = loss_fn(model, impute_missing(model, inputs), target, future).mean()
-            opt.zero_grad()
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
-            opt.step()
+            loss = train_step(model, net, loss_fn, opt, inputs, target, future)
             if sched is not None and sched.last_epoch < sched.total_steps:
                 sched.step()
             total += float(loss.detach()) * len(idx)

@@ -1,6 +1,7 @@
 """Throughput of the trajectory predictor's networks: batched inference and training steps.
 
-The batch-1 latency of the online predictor is :mod:`testbed.bench.predictor`'s; this is
+``testbed bench`` reports these figures under ``predictor``. The batch-1 latency of the
+online predictor is :mod:`testbed.bench.predictor`'s; this is
 what offline work costs (batched evaluation of a dataset, training), both measured in the
 calling process on one torch thread (the caller pins the process to one core).
 
@@ -10,20 +11,20 @@ coefficients as the training target), turned into network inputs by
 ``TrajectoryModel.inputs``. The networks' cost does not depend on the values (no
 data-dependent control flow), so no dataset is needed; the figures exclude data loading
 and image resizing (the images are generated at the spec's size).
-
-torch is loaded lazily, inside the function, through ``importlib``: the repository keeps
-torch import statements to ``testbed/predict`` (``tests/test_repo.py``), and
-``testbed.bench`` stays torch-free at import.
 """
 
 from __future__ import annotations
 
-import importlib
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
+
+from testbed.predict.batch import CAMERAS, PredictorInputs
+from testbed.predict.model import ModelSpec, TrajectoryModel, use_threads
+from testbed.predict.train import TrainConfig, _predictor_loss, train_step
 
 INFERENCE_BATCH = 256
 #: (warm-up, timed) iterations: inference batches, training steps
@@ -47,12 +48,6 @@ def predictor_throughput(model: Path | None, quick: bool = False) -> dict[str, A
         takes it (GMM loss with the regularisers, backward, gradient clipping, Adam) on
         batches of ``TrainConfig().batch_size``. Warm-up iterations are not counted.
     """
-    torch: Any = importlib.import_module("torch")
-
-    from testbed.predict.batch import CAMERAS, PredictorInputs
-    from testbed.predict.model import ModelSpec, TrajectoryModel, use_threads
-    from testbed.predict.train import TrainConfig, _predictor_loss, impute_missing
-
     (inf_warm, inf_n), (train_warm, train_n) = _ITERS["quick" if quick else "full"]
     threads_before = torch.get_num_threads()
     use_threads(1)
@@ -89,23 +84,18 @@ def predictor_throughput(model: Path | None, quick: bool = False) -> dict[str, A
                     times.append(time.perf_counter() - t0)
         inf_s = sum(times) / len(times)
 
-        # -- training steps (as train._epochs takes them) ----------------------------------
+        # -- training steps (train_step, as train._epochs takes them) -----------------------
         cfg = TrainConfig()
         loss_fn = _predictor_loss(cfg)
         train_batches = [synthetic(cfg.batch_size) for _ in range(4)]
-        params = list(net.predictor.parameters())
-        opt = torch.optim.Adam(params, lr=cfg.lr)
+        opt = torch.optim.Adam(net.predictor.parameters(), lr=cfg.lr)
         net.predictor.train()
         torch.manual_seed(0)  # dropout
         steps = []
         for i in range(train_warm + train_n):
             inputs, target, future = train_batches[i % len(train_batches)]
             t0 = time.perf_counter()
-            loss = loss_fn(net, impute_missing(net, inputs), target, future).mean()
-            opt.zero_grad()
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(params, 10.0)
-            opt.step()
+            train_step(net, net.predictor, loss_fn, opt, inputs, target, future)
             if i >= train_warm:
                 steps.append(time.perf_counter() - t0)
         net.predictor.eval()
