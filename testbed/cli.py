@@ -8,12 +8,11 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import faulthandler
 import os
 import sys
 from pathlib import Path
 
-from testbed.errors import InputError, SimulationError
+from testbed.errors import InputError, SimulationError, report_crashes_to
 from testbed.scenario import Backend, Mode
 
 
@@ -103,7 +102,6 @@ def _cmd_paired_eval(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-
     if args.mpc:
         from testbed.control.bench import run_mpc_bench
 
@@ -455,26 +453,13 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-_FAULT_STREAM: list[object] = []
-
-
-def _enable_faulthandler() -> None:
-    """libsumo can kill the process on a malformed network (SIGSEGV): print the Python
-    stack, at least (the battery runner isolates such crashes and reports them per
-    episode). On a duplicate of stderr's descriptor, because SUMO's start-up runs with
-    descriptor 2 redirected into a temporary file."""
-    if faulthandler.is_enabled() or _FAULT_STREAM:
-        return
-    # a stderr without a file descriptor (captured) cannot take it
-    with contextlib.suppress(AttributeError, ValueError, OSError):
-        stream = os.fdopen(os.dup(sys.stderr.fileno()), "w")
-        faulthandler.enable(stream)
-        _FAULT_STREAM.append(stream)  # kept open while the handler is on
-
-
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    _enable_faulthandler()
+    # A SUMO crash prints where it happened (the battery runner isolates such crashes and
+    # reports them per episode), on a copy of stderr's descriptor; a stderr without one
+    # (captured) has no such report.
+    with contextlib.suppress(AttributeError, ValueError, OSError):
+        report_crashes_to(os.dup(sys.stderr.fileno()))
     try:
         return int(args.func(args))
     except InputError as exc:

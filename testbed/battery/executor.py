@@ -17,7 +17,6 @@ Executors take units and yield ``(unit, row)`` in order of completion:
 
 from __future__ import annotations
 
-import faulthandler
 import multiprocessing as mp
 import os
 import resource
@@ -33,6 +32,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from testbed.battery.spec import EpisodeJob
+from testbed.errors import report_crashes_to
 from testbed.scenario import Backend, Mode
 
 #: Default wall-clock limit of one episode, seconds (a 120 s episode takes about 15 s).
@@ -158,13 +158,9 @@ def _child(unit: Unit, conn: Connection, stderr_path: str,
     fd = os.open(stderr_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
     os.dup2(fd, 2)
     sys.stderr = os.fdopen(2, "w", buffering=1, closefd=False)
-    # A fatal signal (libsumo's SIGSEGV) dumps the Python stack into that file too, so the
-    # failed row's detail says where it died: through its own descriptor, because SUMO's
-    # start-up runs with descriptor 2 redirected into a temporary file. Disabled first:
-    # enable() on an enabled handler only swaps the file, and a library of the parent
-    # (Ray's core worker) may have replaced the signal handlers since it was enabled.
-    faulthandler.disable()
-    faulthandler.enable(os.fdopen(fd, "w"))
+    # A fatal signal (libsumo's SIGSEGV) dumps the Python stack into that file too (through
+    # its own descriptor, not 2), so the failed row's detail says where it died.
+    report_crashes_to(fd)
     try:
         row = fn(unit)
     except BaseException as exc:  # anything that escapes fn
