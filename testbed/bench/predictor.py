@@ -11,24 +11,19 @@ from typing import Any
 
 import numpy as np
 
-from testbed.bench.loop import in_child
+from testbed.bench.loop import in_child, one_core
 from testbed.bench.sensors import SENSOR_SCENARIO, _record_states
 from testbed.fileio import write_atomic
 
 
 def _time_predictor(args: tuple[list[Any], Any, str | None]) -> dict[str, Any]:
-
-    import cv2
-
     from testbed.datatypes import DriverInput
     from testbed.predict.model import ModelSpec, TrajectoryModel, use_threads
     from testbed.sensors.camera import CameraConfig
     from testbed.sensors.suite import SensorSuite
 
     states, geometry, model_path = args
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
-    cv2.setNumThreads(1)
+    one_core()
     use_threads(1)
     suite = SensorSuite(np.random.default_rng(0), camera=CameraConfig(), geometry=geometry)
     driver = DriverInput(0.0, 0.2, 0.0)

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from testbed.bench.loop import BENCH_DIR, in_child
+from testbed.bench.loop import BENCH_DIR, in_child, one_core
 from testbed.fileio import write_atomic
 
 SENSOR_SCENARIO = BENCH_DIR / "queues_70.yaml"
@@ -27,18 +27,13 @@ def _record_states(args: tuple[str, int, int]) -> tuple[list[Any], Any]:
 
 
 def _time_sensors(args: tuple[list[Any], Any, str, bool]) -> dict[str, Any]:
-
-    import cv2
-
     from testbed.datatypes import DriverInput
     from testbed.scenario import Weather
     from testbed.sensors.camera import CameraConfig
     from testbed.sensors.suite import SensorSuite
 
     states, geometry, weather, cameras = args
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
-    cv2.setNumThreads(1)
+    one_core()
     driver = DriverInput(0.0, 0.2, 0.0)
     ms = np.zeros((SENSOR_PASSES, len(states)))
     for k in range(SENSOR_PASSES):  # the same seed: every pass does the same work
