@@ -53,7 +53,7 @@ CONFIGS: tuple[SolverConfig, ...] = (QP_PIQP, QP_PIQP_RTI, IPOPT_WARM, FATROP_WA
 #: the grid's alternatives to the co-pilot's solver, the first one also in a quick run
 #: (not fatrop: it fails conflicts that PIQP solves, e.g. tests/control_cases.py's left
 #: turn; ``testbed bench --mpc`` still measures it beside every other configuration)
-GRID_ALTERNATIVES: tuple[SolverConfig, ...] = (QP_PIQP_RTI, IPOPT_WARM)
+GRID_ALTERNATIVES: tuple[SolverConfig, ...] = (QP_PIQP, IPOPT_WARM)
 NEAR_M = 60.0  # a tick is a case when a road user is this close
 TICK_S = 0.1  # the loop's tick: consecutive recorded ticks carry the warm start
 

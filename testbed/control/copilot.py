@@ -29,7 +29,7 @@ from testbed.control.fallback import (
 )
 from testbed.control.gate import DEFAULT_GATE, Gate, GateConfig
 from testbed.control.motion import ConstantTurnRate, OdometryPredictor, UserMotion
-from testbed.control.mpc import DEFAULT_MPC, QP_PIQP, Mpc, MpcConfig, SolverConfig
+from testbed.control.mpc import DEFAULT_MPC, QP_PIQP_RTI, Mpc, MpcConfig, SolverConfig
 from testbed.control.risk import DEFAULT_RISK, RiskConfig, RiskMonitor
 from testbed.control.scoring import PredictionScorer
 from testbed.datatypes import (
@@ -62,7 +62,10 @@ class CoPilotConfig:
     risk: RiskConfig = DEFAULT_RISK
     gate: GateConfig = DEFAULT_GATE
     mpc: MpcConfig = DEFAULT_MPC
-    solver: SolverConfig = QP_PIQP
+    #: one PIQP QP per tick (real-time iteration): at N=30 with 8 road users p50 5.4 ms,
+    #: p99 7.8 ms here, against 9.9 / 14.2 ms for up to three re-linearisations
+    #: (``testbed bench``'s MPC grid), with the same success rate
+    solver: SolverConfig = QP_PIQP_RTI
     fallback: FallbackConfig = DEFAULT_FALLBACK
     reference: Reference = Reference.HOLD
     tick_s: float = 0.1

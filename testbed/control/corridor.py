@@ -9,10 +9,11 @@ its nearest sample, which gives one linear constraint lo <= n . p <= hi per step
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from testbed.datatypes import FloatArray
 
@@ -30,6 +31,7 @@ class Corridor:
     points: FloatArray
     heading_rad: FloatArray
     half_width_m: FloatArray
+    _tree: Any = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         k = len(self.points)
@@ -39,6 +41,8 @@ class Corridor:
         if not (np.all(np.isfinite(self.points)) and np.all(np.isfinite(self.half_width_m))
                 and np.all(self.half_width_m > 0)):
             raise ValueError("Corridor: finite points and positive half-widths")
+        # nearest-sample lookups per tick (a brute-force [N, K] search cost 0.5 ms)
+        object.__setattr__(self, "_tree", cKDTree(self.points))
 
     @staticmethod
     def from_polyline(points: FloatArray, half_width_m: float | FloatArray,
@@ -78,8 +82,7 @@ class Corridor:
         Returns:
             (normal [N, 2] (left of the centreline), lo [N], hi [N]).
         """
-        d2 = ((centres[:, None, :] - self.points[None, :, :]) ** 2).sum(axis=-1)  # [N, K]
-        k = np.argmin(d2, axis=1)
+        _, k = self._tree.query(centres)
         h = self.heading_rad[k]
         normal = np.stack([-np.sin(h), np.cos(h)], axis=-1)
         mid = (normal * self.points[k]).sum(axis=-1)

@@ -539,9 +539,9 @@ class Mpc:
         return np.concatenate([p.ravel(), [cfg.max_lat_accel_mps2]])
 
 
-def _support(nx: FloatArray, ny: FloatArray, heading: FloatArray, length: Any, width: Any
-             ) -> FloatArray:
-    c, s = np.cos(heading), np.sin(heading)
+def _support_cs(nx: FloatArray, ny: FloatArray, c: FloatArray, s: FloatArray, length: Any,
+                width: Any) -> FloatArray:
+    """Half the extent of a box (heading cosine ``c``, sine ``s``) along direction n."""
     return 0.5 * length * np.abs(nx * c + ny * s) + 0.5 * width * np.abs(-nx * s + ny * c)
 
 
@@ -563,29 +563,36 @@ def half_planes(centres: FloatArray, headings: FloatArray, now_centres: FloatArr
     o = users.xy_m  # [M, N, 2]
     th = users.heading_rad  # [M, N]
     lo, wo = users.length_m[:, None], users.width_m[:, None]
+    ct, st = np.cos(th), np.sin(th)  # the users' boxes, shared by every candidate
+    ce, se = np.cos(headings)[None, None], np.sin(headings)[None, None]  # the guess's box
+    user_axes = (np.stack([ct, st], -1), np.stack([-st, ct], -1))
 
     def best(cx: FloatArray, hx: FloatArray) -> tuple[FloatArray, FloatArray]:
         rel = cx[None] - o  # [M, N, 2]
         dist = np.hypot(rel[..., 0], rel[..., 1])
         safe = np.maximum(dist, 1e-9)
+        ch, sh = np.cos(hx), np.sin(hx)
         axes = np.stack([
-            np.broadcast_to(np.stack([np.cos(hx), np.sin(hx)], -1), rel.shape),
-            np.broadcast_to(np.stack([-np.sin(hx), np.cos(hx)], -1), rel.shape),
-            np.stack([np.cos(th), np.sin(th)], -1), np.stack([-np.sin(th), np.cos(th)], -1),
-            rel / safe[..., None]], axis=0)  # [5, M, N, 2]
+            np.broadcast_to(np.stack([ch, sh], -1), rel.shape),
+            np.broadcast_to(np.stack([-sh, ch], -1), rel.shape),
+            *user_axes, rel / safe[..., None]], axis=0)  # [5, M, N, 2]
         proj = (axes * rel[None]).sum(-1)  # [5, M, N]
         sign = np.where(proj >= 0, 1.0, -1.0)
         ax, ay = axes[..., 0] * sign, axes[..., 1] * sign
-        gap = np.abs(proj) - _support(ax, ay, headings[None, None], length, width) - _support(
-            ax, ay, th[None], lo[None], wo[None])
+        gap = np.abs(proj) - _support_cs(ax, ay, ce, se, length, width) - _support_cs(
+            ax, ay, ct[None], st[None], lo[None], wo[None])
         k = np.argmax(gap, axis=0)  # [M, N]
         sel = np.take_along_axis(np.stack([ax, ay], -1), k[None, ..., None], 0)[0]
         return sel, np.take_along_axis(gap, k[None], 0)[0]
 
     n_guess, gap_guess = best(centres, headings)
-    n_now, _ = best(now_centres, now_headings)
-    normal = np.where((gap_guess >= 0)[..., None], n_guess, n_now)
+    clear = gap_guess >= 0
+    if clear.all():  # the usual case: the current box's axes are not needed
+        normal = n_guess
+    else:
+        n_now, _ = best(now_centres, now_headings)
+        normal = np.where(clear[..., None], n_guess, n_now)
     nx, ny = normal[..., 0], normal[..., 1]
-    rhs = (nx * o[..., 0] + ny * o[..., 1] + _support(nx, ny, headings[None], length, width)
-           + _support(nx, ny, th, lo, wo) + margin[None])
+    rhs = (nx * o[..., 0] + ny * o[..., 1] + _support_cs(nx, ny, ce[0], se[0], length, width)
+           + _support_cs(nx, ny, ct, st, lo, wo) + margin[None])
     return normal, rhs, gap_guess
