@@ -234,3 +234,44 @@ def test_topic_filter_reads_only_those_topics(tmp_path: Path) -> None:
     assert only.ego == full.ego
     assert "/x" in full.messages
     assert only.messages == {}
+
+
+def test_typed_messages_refuse_non_finite(tmp_path: Path) -> None:
+    # The typed messages are encoded by orjson, which would write NaN as null: the writer
+    # checks their numbers itself. The value types refuse NaN at construction (and their
+    # arrays are read-only), so the constructor is bypassed here.
+    with EpisodeLogWriter(tmp_path / "episode.mcap") as log:
+        for field in ("xy_m", "speed_mps", "lane_pos_m"):
+            others = _others(2)
+            bad = np.array(getattr(others, field))
+            bad.flat[0] = math.nan
+            object.__setattr__(others, field, bad)
+            with pytest.raises(LogError, match="road_users: non-finite"):
+                log.write_others(0.0, others)
+        log.write_others(0.0, _others(2))  # the writer is still usable
+    counts = channel_counts(tmp_path / "episode.mcap")
+    assert counts == {"/world/road_users": 1}
+
+
+def test_held_camera_frame_is_encoded_once(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+                                           ) -> None:
+    import testbed.logs.writer as writer
+
+    calls: list[int] = []
+    real = writer.encode_jpeg
+
+    def counting(image: np.ndarray, quality: int = 90) -> bytes:
+        calls.append(1)
+        return real(image, quality)
+
+    monkeypatch.setattr(writer, "encode_jpeg", counting)
+    held = np.full((8, 8, 3), 90, np.uint8)
+    held.setflags(write=False)  # the camera rig hands out read-only frames
+    fresh = np.full((8, 8, 3), 90, np.uint8)  # writeable: may have changed in place
+    with EpisodeLogWriter(tmp_path / "episode.mcap") as log:
+        first = log._jpeg("front", held, 90)
+        assert log._jpeg("front", held, 90) is first  # the same frame, held: reused
+        log._jpeg("front", held, 80)  # another quality: encoded again
+        log._jpeg("front", fresh, 90)
+        log._jpeg("front", fresh, 90)
+    assert len(calls) == 4

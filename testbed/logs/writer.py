@@ -28,6 +28,7 @@ from typing import IO, Any
 import cv2
 import numpy as np
 import numpy.typing as npt
+import orjson
 from mcap.writer import CompressionType, Writer
 
 from testbed.datatypes import (
@@ -218,9 +219,25 @@ def _sensor_fields(value: CanFrame | ImuFrame | GnssFrame) -> dict[str, Any]:
     return out
 
 
-#: One encoder for every message (json.dumps with options builds a new one per call);
-#: Foxglove's JSON parser refuses NaN/Infinity, so they raise here.
+#: Free-form payloads (``write_json``): one encoder for every message (json.dumps with
+#: options builds a new one per call); Foxglove's JSON parser refuses NaN/Infinity, so
+#: they raise here.
 _ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+#: The typed messages go through orjson (ten times faster on the road users' arrays,
+#: which it reads as numpy arrays directly). orjson writes NaN as null instead of
+#: refusing it, so each typed method checks its numbers first (:func:`_finite`).
+_ORJSON = orjson.OPT_SERIALIZE_NUMPY
+
+
+def _finite(*values: float | npt.NDArray[Any]) -> bool:
+    """Whether every number (scalars and arrays) is finite."""
+    for v in values:
+        if isinstance(v, np.ndarray):
+            if v.size and not np.isfinite(v).all():
+                return False
+        elif not math.isfinite(v):
+            return False
+    return True
 
 
 def encode_jpeg(image_rgb: npt.NDArray[np.uint8], quality: int = 90) -> bytes:
@@ -264,6 +281,7 @@ class EpisodeLogWriter:
         self._sequence: dict[int, int] = {}
         self._since_flush = 0
         self._last_flush_ns: int | None = None
+        self._last_jpeg: dict[str, tuple[npt.NDArray[np.uint8], int, bytes]] = {}
         self._closed = False
 
     def __enter__(self) -> EpisodeLogWriter:
@@ -292,13 +310,20 @@ class EpisodeLogWriter:
         self._channels[topic] = (channel_id, schema_name)
         return channel_id
 
-    def _add(self, topic: str, schema_name: str, ns: int, message: dict[str, Any]) -> None:
+    def _add(self, topic: str, schema_name: str, ns: int, message: dict[str, Any],
+             checked: bool = False) -> None:
+        """Encode and write one message; ``checked``: the caller has made sure that every
+        number in it is finite (then orjson encodes it)."""
         if self._closed:
             raise LogError(f"{self.partial}: write after close")
-        try:
-            data = _ENCODER.encode(message).encode()
-        except ValueError as err:  # Foxglove's JSON parser refuses NaN/Infinity too
-            raise LogError(f"{self.partial}: {topic}: non-finite number in message") from err
+        if checked:
+            data = orjson.dumps(message, option=_ORJSON)
+        else:
+            try:
+                data = _ENCODER.encode(message).encode()
+            except ValueError as err:  # Foxglove's JSON parser refuses NaN/Infinity too
+                raise LogError(f"{self.partial}: {topic}: non-finite number in message"
+                               ) from err
         channel_id = self._channel(topic, schema_name)
         seq = self._sequence.get(channel_id, 0)
         self._sequence[channel_id] = seq + 1
@@ -322,39 +347,56 @@ class EpisodeLogWriter:
             os.fsync(self._stream.fileno())
         self._since_flush = 0
 
+    def _non_finite(self, topic: str) -> LogError:
+        return LogError(f"{self.partial}: {topic}: non-finite number in message")
+
     def write_ego(self, time_s: float, ego: EgoState) -> None:
         """The ego pose (/ego/pose, /tf map->ego) and its full state (/ego/state)."""
         ns = time_ns(time_s)
-        position = {"x": float(ego.x_m), "y": float(ego.y_m), "z": 0.0}
-        rotation = _yaw_quaternion(float(ego.heading_rad))
+        fields = _fields(ego)
+        if not _finite(*fields.values()):
+            raise self._non_finite(TOPIC_EGO_STATE)
+        position = {"x": fields["x_m"], "y": fields["y_m"], "z": 0.0}
+        rotation = _yaw_quaternion(fields["heading_rad"])
         self._add(TOPIC_EGO_POSE, _TOPIC_SCHEMA[TOPIC_EGO_POSE], ns,
                   {"timestamp": _stamp(ns), "frame_id": MAP_FRAME,
-                   "pose": {"position": position, "orientation": rotation}})
+                   "pose": {"position": position, "orientation": rotation}}, checked=True)
         self._add(TOPIC_TF, _TOPIC_SCHEMA[TOPIC_TF], ns,
                   {"timestamp": _stamp(ns), "parent_frame_id": MAP_FRAME,
-                   "child_frame_id": EGO_FRAME, "translation": position, "rotation": rotation})
+                   "child_frame_id": EGO_FRAME, "translation": position, "rotation": rotation},
+                  checked=True)
         self._add(TOPIC_EGO_STATE, _TOPIC_SCHEMA[TOPIC_EGO_STATE], ns,
-                  {"time_s": float(time_s), **_fields(ego)})
+                  {"time_s": float(time_s), **fields}, checked=True)
+
+    def _write_fields(self, topic: str, time_s: float,
+                      value: DriverInput | AppliedControl) -> None:
+        fields = _fields(value)
+        if not _finite(*fields.values()):
+            raise self._non_finite(topic)
+        self._add(topic, _TOPIC_SCHEMA[topic], time_ns(time_s),
+                  {"time_s": float(time_s), **fields}, checked=True)
 
     def write_driver(self, time_s: float, driver: DriverInput) -> None:
         """What the driver does with wheel and pedals (/driver/input)."""
-        self._add(TOPIC_DRIVER, _TOPIC_SCHEMA[TOPIC_DRIVER], time_ns(time_s),
-                  {"time_s": float(time_s), **_fields(driver)})
+        self._write_fields(TOPIC_DRIVER, time_s, driver)
 
     def write_control(self, time_s: float, control: AppliedControl) -> None:
         """The control the vehicle executes (/control/applied)."""
-        self._add(TOPIC_CONTROL, _TOPIC_SCHEMA[TOPIC_CONTROL], time_ns(time_s),
-                  {"time_s": float(time_s), **_fields(control)})
+        self._write_fields(TOPIC_CONTROL, time_s, control)
 
     def write_others(self, time_s: float, others: RoadUsers) -> None:
         """Every other road user at this tick (/world/road_users), arrays as lists."""
+        numbers = {"xy_m": others.xy_m, "heading_rad": others.heading_rad,
+                   "speed_mps": others.speed_mps, "accel_mps2": others.accel_mps2,
+                   "length_m": others.length_m, "width_m": others.width_m,
+                   "lane_pos_m": others.lane_pos_m}
+        arrays = {k: np.ascontiguousarray(v, dtype=np.float64) for k, v in numbers.items()}
+        if not _finite(*arrays.values()):
+            raise self._non_finite(TOPIC_ROAD_USERS)
         self._add(TOPIC_ROAD_USERS, _TOPIC_SCHEMA[TOPIC_ROAD_USERS], time_ns(time_s), {
-            "time_s": float(time_s), "ids": list(others.ids), "xy_m": others.xy_m.tolist(),
-            "heading_rad": others.heading_rad.tolist(), "speed_mps": others.speed_mps.tolist(),
-            "accel_mps2": others.accel_mps2.tolist(), "length_m": others.length_m.tolist(),
-            "width_m": others.width_m.tolist(), "signals": others.signals.tolist(),
-            "lane_ids": list(others.lane_ids), "lane_pos_m": others.lane_pos_m.tolist(),
-            "kinds": list(others.kinds)})
+            "time_s": float(time_s), "ids": list(others.ids), **arrays,
+            "signals": np.ascontiguousarray(others.signals, dtype=np.int64),
+            "lane_ids": list(others.lane_ids), "kinds": list(others.kinds)}, checked=True)
 
     def write_sensors(self, frame: SensorFrame, *, jpeg_quality: int = 90) -> None:
         """One tick of sensor output: CAN, IMU, GNSS, past trajectory, active faults and,
@@ -363,15 +405,33 @@ class EpisodeLogWriter:
         t = float(frame.time_s)
         for topic, value in ((TOPIC_CAN, frame.can), (TOPIC_IMU, frame.imu),
                              (TOPIC_GNSS, frame.gnss)):
-            self._add(topic, _TOPIC_SCHEMA[topic], ns, {"time_s": t, **_sensor_fields(value)})
-        self._add(TOPIC_PAST, _TOPIC_SCHEMA[TOPIC_PAST], ns, {
-            "time_s": t, "x_m": frame.past_xy_ego[:, 0].tolist(),
-            "y_m": frame.past_xy_ego[:, 1].tolist(), "t_s": frame.past_times_s.tolist()})
+            # NaN (an invalid frame's values) is written as null by _sensor_fields
+            self._add(topic, _TOPIC_SCHEMA[topic], ns, {"time_s": t, **_sensor_fields(value)},
+                      checked=True)
+        past = {"x_m": np.ascontiguousarray(frame.past_xy_ego[:, 0], dtype=np.float64),
+                "y_m": np.ascontiguousarray(frame.past_xy_ego[:, 1], dtype=np.float64),
+                "t_s": np.ascontiguousarray(frame.past_times_s, dtype=np.float64)}
+        if not _finite(t, *past.values()):
+            raise self._non_finite(TOPIC_PAST)
+        self._add(TOPIC_PAST, _TOPIC_SCHEMA[TOPIC_PAST], ns, {"time_s": t, **past},
+                  checked=True)
         self._add(TOPIC_FAULTS, _TOPIC_SCHEMA[TOPIC_FAULTS], ns,
-                  {"time_s": t, "active": list(frame.faults_active)})
+                  {"time_s": t, "active": list(frame.faults_active)}, checked=True)
         for name, image in sorted((frame.images or {}).items()):
-            self.write_image(camera_topic(name), t, encode_jpeg(image, jpeg_quality),
+            self.write_image(camera_topic(name), t, self._jpeg(name, image, jpeg_quality),
                              camera_frame_id(name))
+
+    def _jpeg(self, name: str, image: npt.NDArray[np.uint8], quality: int) -> bytes:
+        """JPEG of camera ``name``'s frame; a frame held from an earlier tick (a camera
+        slower than the tick, a frozen frame) is the same read-only array, and its bytes
+        are reused rather than encoded again."""
+        held = self._last_jpeg.get(name)
+        if (held is not None and held[0] is image and held[1] == quality
+                and not image.flags.writeable):
+            return held[2]
+        data = encode_jpeg(image, quality)
+        self._last_jpeg[name] = (image, quality, data)
+        return data
 
     def write_json(self, topic: str, time_s: float, payload: dict[str, Any]) -> None:
         """Any JSON object (decisions, metrics, CAN, IMU) on its own topic."""
@@ -386,7 +446,7 @@ class EpisodeLogWriter:
         ns = time_ns(time_s)
         self._add(topic, "foxglove.CompressedImage", ns,
                   {"timestamp": _stamp(ns), "frame_id": frame_id, "format": "jpeg",
-                   "data": base64.b64encode(jpeg_bytes).decode("ascii")})
+                   "data": base64.b64encode(jpeg_bytes).decode("ascii")}, checked=True)
 
     def close(self) -> None:
         """Finish the MCAP (summary, footer), fsync it and publish it at ``path``."""
