@@ -96,7 +96,8 @@ def _cmd_paired_eval(args: argparse.Namespace) -> int:
     # The trained predictor reads the cameras; the odometry stand-in does not.
     result = paired_eval(args.scenarios, args.profile, args.seeds, args.workers,
                          Path(args.out), name=args.name,
-                         cameras=args.cameras or bool(args.model), assistance=assistance)
+                         cameras=args.cameras or bool(args.model), assistance=assistance,
+                         resume=args.resume)
     print(table_md(result))
     return 0
 
@@ -365,6 +366,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "default: the odometry stand-in)")
     pe.add_argument("--name", default=None, help="output name (default paired_PROFILE)")
     pe.add_argument("--out", required=True, help="output directory")
+    pe.add_argument("--resume", action="store_true",
+                    help="continue the run recorded in OUT/NAME.jobs.jsonl")
     pe.set_defaults(func=_cmd_paired_eval)
     renders = sub.add_parser("renders", help="camera contact sheets of every library "
                                              "intersection and weather")

@@ -16,6 +16,11 @@ record (``testbed.loop.paired.pair_record``). Rates over the pairs:
 
 Cameras are off by default (the odometry stand-in reads none; rendering costs about 4 ms
 a tick); the same setting drives both sides of a pair.
+
+Every finished episode is appended to ``out/NAME.jobs.jsonl`` as it ends (a header line
+with the settings first), so an interrupted evaluation continues with ``resume=True``
+(``testbed paired-eval --resume``): episodes already there are not run again (failed
+ones are), and the tables are computed over all of them.
 """
 
 from __future__ import annotations
@@ -31,6 +36,8 @@ import numpy as np
 
 from testbed.battery.calibrate import wilson
 from testbed.battery.pool import run_many
+from testbed.errors import InputError
+from testbed.fileio import write_atomic
 from testbed.loop.paired import pair_record
 from testbed.scenario import DriverConfig, Mode, load_scenario
 
@@ -104,21 +111,80 @@ def rates(pairs: list[dict[str, Any]]) -> dict[str, object]:
     }
 
 
+def _job_key(job: PairedJob) -> str:
+    return json.dumps([job.scenario, job.seed, job.mode])
+
+
+def _journal(path: Path, header: dict[str, Any], jobs: list[PairedJob], resume: bool
+             ) -> dict[str, dict[str, Any]]:
+    """The episodes already finished in ``path`` (job key -> result), for a resume; starts
+    the journal (its header line) otherwise.
+
+    Raises:
+        InputError: the journal exists without ``resume``, or was written with other
+            settings.
+    """
+    if not path.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps({"header": header}) + "\n")
+        return {}
+    if not resume:
+        raise InputError("--out", str(path.parent), f"{path.name} holds an earlier run: pass "
+                         "--resume to continue it, or choose another --out or --name")
+    lines = path.read_text().splitlines()
+    try:
+        first = json.loads(lines[0])["header"] if lines else None
+    except (ValueError, KeyError, TypeError):
+        first = None
+    if first != header:
+        raise InputError("--resume", str(path), f"written with other settings ({first}); "
+                         f"this run has {header}")
+    wanted = {_job_key(j) for j in jobs}
+    done: dict[str, dict[str, Any]] = {}
+    for line in lines[1:]:
+        try:
+            entry = json.loads(line)
+        except ValueError:  # the last line of a killed run can be cut short
+            continue
+        if entry.get("key") in wanted and not entry["result"].get("failed"):
+            done[entry["key"]] = entry["result"]
+    # Keep the journal to what is used (no cut-short line for the next entry to join).
+    write_atomic(path, "".join(json.dumps(e) + "\n" for e in [
+        {"header": header}, *({"key": k, "result": r} for k, r in done.items())]))
+    return done
+
+
 def paired_eval(scenarios: list[str], profile: str, seeds: int, workers: int, out: Path,
                 *, name: str | None = None, cameras: bool = False,
-                assistance: dict[str, Any] | None = None) -> dict[str, object]:
-    """Run every scenario x seed paired; write ``out/NAME.json`` and ``out/NAME.md``."""
+                assistance: dict[str, Any] | None = None,
+                resume: bool = False) -> dict[str, object]:
+    """Run every scenario x seed paired; write ``out/NAME.json`` and ``out/NAME.md``.
+
+    ``resume``: continue the run recorded in ``out/NAME.jobs.jsonl`` (same settings).
+    """
     extra = tuple(sorted((assistance or {}).items()))
     jobs = [PairedJob(s, seed, profile, str(mode), cameras, extra) for s in scenarios
             for seed in range(seeds) for mode in (Mode.DRIVER_ONLY, Mode.ASSISTED)]
-    results = list(run_many(jobs, workers, desc="paired", fn=run_job))
+    name = name or f"paired_{profile}"
+    journal = out / f"{name}.jobs.jsonl"
+    header = {"profile": profile, "cameras": cameras,
+              "assistance": json.loads(json.dumps(dict(extra)))}
+    done = _journal(journal, header, jobs, resume)
+    todo = [j for j in jobs if _job_key(j) not in done]
+    results: list[dict[str, Any]] = list(done.values())
+    with journal.open("a") as fh:
+        for res in run_many(todo, workers, desc="paired", fn=run_job, done=results):
+            key = json.dumps([res["scenario_file"], res["seed"], res["mode"]])
+            fh.write(json.dumps({"key": key, "result": res}) + "\n")
+            fh.flush()
+            results.append(res)
     by: dict[tuple[str, int], dict[str, dict[str, Any]]] = defaultdict(dict)
     failures = [r for r in results if r["failed"]]
     solve_ms: list[float] = []
     for r in results:
         if not r["failed"]:
-            by[(str(r["scenario_file"]), int(r["seed"]))][str(r["mode"])] = r  # type: ignore[call-overload]
-            solve_ms += r.get("solve_ms", [])  # type: ignore[arg-type]
+            by[(str(r["scenario_file"]), int(r["seed"]))][str(r["mode"])] = r
+            solve_ms += r.get("solve_ms", [])
     pairs = [pair_record(v[str(Mode.DRIVER_ONLY)], v[str(Mode.ASSISTED)])
              for _, v in sorted(by.items()) if len(v) == 2]
     assisted = [v[str(Mode.ASSISTED)] for _, v in sorted(by.items()) if len(v) == 2]
@@ -133,7 +199,6 @@ def paired_eval(scenarios: list[str], profile: str, seeds: int, workers: int, ou
            "failures": sum(int(a["mpc"]["failures"]) for a in assisted),
            "fallbacks": sum(int(a["mpc"]["fallbacks"]) for a in assisted),
            "soft": sum(int(a["mpc"]["soft"]) for a in assisted)}
-    name = name or f"paired_{profile}"
     result: dict[str, object] = {
         "profile": profile, "seeds": seeds, "scenarios": scenarios, "cameras": cameras,
         "assistance": dict(extra), "overall": rates(pairs),

@@ -14,8 +14,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, TypeVar
 
-from tqdm import tqdm
-
+from testbed.battery.progress import Progress
 from testbed.scenario import DriverConfig, load_scenario
 
 
@@ -49,27 +48,31 @@ def run_spec(spec: EpisodeSpec) -> dict[str, object]:
 T = TypeVar("T")
 
 
+def _counts(row: dict[str, Any]) -> dict[str, int]:
+    return {"hazardous": int(bool(row.get("hazardous"))), "failed": int(bool(row.get("failed")))}
+
+
 def run_many(specs: Iterable[T], workers: int = 1, desc: str = "episodes",
-             fn: Callable[[T], dict[str, object]] | None = None
-             ) -> Iterator[dict[str, object]]:
-    """Yield each episode's summary as it finishes (order of completion).
+             fn: Callable[[T], dict[str, object]] | None = None,
+             done: Iterable[dict[str, Any]] = ()) -> Iterator[dict[str, object]]:
+    """Yield each episode's summary as it finishes (order of completion), with progress
+    (a bar on a terminal, a plain line every 15 s otherwise).
 
     Args:
         specs: the episodes; ``EpisodeSpec`` unless ``fn`` says otherwise.
         workers: worker processes (each runs one episode, then is replaced).
-        desc: progress bar label.
+        desc: progress label.
         fn: runs one episode in a worker and returns its summary with ``failed`` (and
             ``hazardous``) keys; a module-level function. Default: :func:`run_spec`.
+        done: summaries of episodes finished before (a resumed run): counted in the
+            progress, not run and not yielded.
     """
     specs = list(specs)
+    done = list(done)
     run: Callable[[Any], dict[str, object]] = fn or run_spec
     ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
     with ctx.Pool(max(1, workers), maxtasksperchild=1) as pool, \
-            tqdm(total=len(specs), desc=desc, unit="ep", dynamic_ncols=True, disable=None) as bar:
-        hazards = failures = 0
+            Progress(len(specs) + len(done), len(done), desc, _counts, done) as progress:
         for res in pool.imap_unordered(run, specs):
-            hazards += bool(res.get("hazardous"))
-            failures += bool(res.get("failed"))
-            bar.set_postfix(hazardous=hazards, failed=failures)
-            bar.update()
+            progress.update(res)
             yield res

@@ -27,7 +27,6 @@ import os
 import shlex
 import shutil
 import sys
-import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,11 +34,11 @@ from typing import Any
 
 import pyarrow as pa  # type: ignore[import-untyped]
 import pyarrow.parquet as pq  # type: ignore[import-untyped]
-from tqdm import tqdm
 
 from testbed import __version__
 from testbed.battery.executor import Executor, LocalExecutor, Unit
 from testbed.battery.kpis import battery_kpis
+from testbed.battery.progress import Progress
 from testbed.battery.regress import code_sha256
 from testbed.battery.spec import Battery, EpisodeJob, plan
 from testbed.errors import InputError
@@ -207,48 +206,11 @@ def consolidate(out: Path, units: list[Unit], head: dict[str, Any]
     return rows, doc
 
 
-class _Progress:
-    """The progress bar with live counts (ETA from tqdm). Without a terminal (a log file,
-    CI) tqdm stays quiet, so a plain line goes to stderr instead, at most every
-    ``LINE_EVERY_S`` seconds and at the end."""
-
-    LINE_EVERY_S = 15.0
-
-    def __init__(self, total: int, initial: int, rows: list[dict[str, Any]]) -> None:
-        self.bar = tqdm(total=total, initial=initial, desc="battery", unit="ep",
-                        dynamic_ncols=True, disable=None, file=sys.stderr)
-        self.counts = {"collisions": 0, "interventions": 0, "failed": 0}
-        for r in rows:
-            self._count(r)
-        self.bar.set_postfix(self.counts)
-        self.total, self.done, self.initial = total, initial, initial
-        self._t0 = self._last = time.monotonic()
-
-    def _count(self, row: dict[str, Any]) -> None:
-        if row.get("failed"):
-            self.counts["failed"] += 1
-            return
-        self.counts["collisions"] += bool(row.get("collision"))
-        self.counts["interventions"] += int(row.get("interventions") or 0)
-
-    def update(self, row: dict[str, Any]) -> None:
-        self._count(row)
-        self.bar.set_postfix(self.counts)
-        self.bar.update()
-        self.done += 1
-        now = time.monotonic()
-        if self.bar.disable and (now - self._last >= self.LINE_EVERY_S
-                                 or self.done == self.total):
-            self._last = now
-            ran = self.done - self.initial
-            eta = (now - self._t0) / ran * (self.total - self.done)
-            counts = ", ".join(f"{k} {v}" for k, v in self.counts.items())
-            print(f"battery: {self.done}/{self.total} episodes ({counts}), "
-                  f"{now - self._t0:.0f} s, about {eta:.0f} s left", file=sys.stderr,
-                  flush=True)
-
-    def close(self) -> None:
-        self.bar.close()
+def _battery_counts(row: dict[str, Any]) -> dict[str, int]:
+    if row.get("failed"):
+        return {"collisions": 0, "interventions": 0, "failed": 1}
+    return {"collisions": int(bool(row.get("collision"))),
+            "interventions": int(row.get("interventions") or 0), "failed": 0}
 
 
 def make_executor(name: str, workers: int, address: str | None) -> Executor:
@@ -299,7 +261,8 @@ def run_battery(path: str | Path, out: str | Path, *, workers: int = 1,
     todo = [u for u in units if u.key not in done]
     for u in todo:  # half-written folders of units that were in flight when killed
         shutil.rmtree(u.out_dir, ignore_errors=True)
-    progress = _Progress(len(units), len(done), list(done.values()))
+    progress = Progress(len(units), len(done), "battery", _battery_counts,
+                        list(done.values()))
     try:
         for unit, row in _run(ex, longest_first(todo)):
             _store_row(unit, row)
