@@ -13,6 +13,7 @@ from control_cases import left_turn_conflict, safe_cruise, users
 from testbed.control import (
     DEFAULT_COPILOT,
     DEFAULT_MPC,
+    QP_PIQP_RTI,
     Corridor,
     Gate,
     GateConfig,
@@ -221,6 +222,37 @@ def test_mpc_without_conflict_keeps_the_driver_input() -> None:
     assert sol.max_slack < 1e-6
     assert sol.command.road_wheel_angle_rad == pytest.approx(0.0, abs=1e-4)
     assert sol.command.accel_mps2 == pytest.approx(control.accel_mps2, abs=1e-3)
+
+
+def test_failed_warm_solve_is_retried_from_the_cold_guess(monkeypatch: pytest.MonkeyPatch
+                                                          ) -> None:
+    mpc = Mpc(NO_DEADLINE, solver=QP_PIQP_RTI)
+    world, driver = safe_cruise()
+    control = powertrain(driver, world.ego.speed_mps)
+    ref = np.tile([0.0, control.accel_mps2], (DEFAULT_MPC.steps, 1))
+    forecast = RiskMonitor().forecast(world, TIMES)
+    assert mpc.solve(world.ego, control, ref, forecast).ok  # now warm
+    real = mpc._attempt
+    guesses: list[bool] = []
+
+    def infeasible_when_warm(x0, ref, guess, *args):  # type: ignore[no-untyped-def]
+        guesses.append("lam_g" in guess)  # a warm guess carries the multipliers
+        if guesses[-1]:
+            return None, False, "primal infeasible", 1
+        return real(x0, ref, guess, *args)
+
+    monkeypatch.setattr(mpc, "_attempt", infeasible_when_warm)
+    sol = mpc.solve(world.ego, control, ref, forecast)
+    assert guesses == [True, False]
+    assert sol.ok
+    assert sol.solver_status.endswith("(cold retry)")
+    assert sol.iterations == 2
+    # A cold solve that fails is not retried.
+    monkeypatch.setattr(mpc, "_attempt", lambda *a: (None, False, "primal infeasible", 1))
+    mpc.reset()
+    sol = mpc.solve(world.ego, control, ref, forecast)
+    assert not sol.ok
+    assert sol.iterations == 1
 
 
 def test_fatrop_solves_from_the_first_call() -> None:

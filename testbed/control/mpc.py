@@ -382,8 +382,46 @@ class Mpc:
         x0 = self.ego_state(ego, prev)
         ref = np.asarray(reference, dtype=np.float64).reshape(n, 2)
         ref = np.where(np.isfinite(ref), ref, 0.0)
-        guess = self._guess(x0, ref)
         lbx, ubx = self._bounds(x0)
+        warm = self.solver.warm_start and self._warm is not None
+        out, ok, status, iters = self._attempt(x0, ref, self._guess(x0, ref), lbx, ubx, users,
+                                               corridor, ego)
+        if not ok and warm:
+            # Linearised around last tick's shifted plan, the QP can come out infeasible
+            # (PIQP: "primal infeasible") where the same problem around the driver's
+            # input holds: one retry from the cold guess before the failure is counted.
+            self._warm = None
+            out, ok, status, more = self._attempt(x0, ref, self._guess(x0, ref), lbx, ubx,
+                                                  users, corridor, ego)
+            iters += more
+            status = f"{status} (cold retry)"
+        solve_s = time.perf_counter() - t0
+        if out is None:
+            return self._failed(status, iters, solve_s)
+        wv = np.asarray(out["x"]).ravel()
+        blocks = wv[: n * (NX + NU)].reshape(n, NX + NU)
+        inputs, slack = blocks[:, NX:NX + 2], blocks[:, NX + 2:]
+        plan_x = np.vstack([blocks[:, :NX], wv[-NX:]])
+        finite = bool(np.all(np.isfinite(wv)))
+        max_slack = float(np.max(slack)) if finite else math.inf
+        cmd = inputs[0] if finite else np.zeros(2)
+        ok = ok and finite and self._within_bounds(cmd, x0)
+        if cfg.deadline_s is not None and solve_s > cfg.deadline_s:
+            ok, status = False, f"deadline ({status})"
+        if ok:
+            self._warm = {"x": wv, "lam_x": np.asarray(out["lam_x"]).ravel(),
+                          "lam_g": np.asarray(out["lam_g"]).ravel()}
+        else:
+            self._warm = None
+        command = AppliedControl(float(cmd[0]), float(cmd[1])) if finite else AppliedControl(
+            0.0, 0.0)
+        return MpcSolution(ok, command, inputs, plan_x, max_slack, status, iters, solve_s)
+
+    def _attempt(self, x0: FloatArray, ref: FloatArray, guess: dict[str, FloatArray],
+                 lbx: FloatArray, ubx: FloatArray, users: UserForecast,
+                 corridor: Corridor | None, ego: EgoState) -> tuple[Any, bool, str, int]:
+        """One solve from ``guess``: (solver output or None, success, status, iterations)."""
+        n, cfg = self.config.steps, self.config
         lin = self.solver.plugin == "qp"
         rounds = self.solver.max_iter if lin else 1
         out, ok, status, iters = None, False, "", 0
@@ -414,27 +452,7 @@ class Mpc:
                      "lam_g": np.asarray(out["lam_g"]).ravel()}
             if settled:
                 break
-        solve_s = time.perf_counter() - t0
-        if out is None:
-            return self._failed(status, iters, solve_s)
-        wv = np.asarray(out["x"]).ravel()
-        blocks = wv[: n * (NX + NU)].reshape(n, NX + NU)
-        inputs, slack = blocks[:, NX:NX + 2], blocks[:, NX + 2:]
-        plan_x = np.vstack([blocks[:, :NX], wv[-NX:]])
-        finite = bool(np.all(np.isfinite(wv)))
-        max_slack = float(np.max(slack)) if finite else math.inf
-        cmd = inputs[0] if finite else np.zeros(2)
-        ok = ok and finite and self._within_bounds(cmd, x0)
-        if cfg.deadline_s is not None and solve_s > cfg.deadline_s:
-            ok, status = False, f"deadline ({status})"
-        if ok:
-            self._warm = {"x": wv, "lam_x": np.asarray(out["lam_x"]).ravel(),
-                          "lam_g": np.asarray(out["lam_g"]).ravel()}
-        else:
-            self._warm = None
-        command = AppliedControl(float(cmd[0]), float(cmd[1])) if finite else AppliedControl(
-            0.0, 0.0)
-        return MpcSolution(ok, command, inputs, plan_x, max_slack, status, iters, solve_s)
+        return out, ok, status, iters
 
     def _failed(self, status: str, iters: int, solve_s: float) -> MpcSolution:
         self._warm = None
