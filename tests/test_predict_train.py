@@ -63,9 +63,12 @@ def data() -> tuple:
                  for k in ("train", "val", "test"))
 
 
-def test_training_learns_and_is_seeded(data: tuple, tmp_path: Path) -> None:
+def test_training_learns_and_is_seeded(data: tuple, tmp_path: Path,
+                                       capsys: pytest.CaptureFixture[str]) -> None:
     p, e, v = data
     untrained = train_model(SPEC, p, e, v, _cfg(1), tmp_path / "a0")
+    # No terminal here: tqdm is quiet, and each epoch says how it went on a plain line.
+    assert "epoch 1/1, train" in capsys.readouterr().err
     nll_1 = mean_nll(untrained, v)
     model = train_model(SPEC, p, e, v, _cfg(6), tmp_path / "a")
     nll_6 = mean_nll(model, v)

@@ -20,6 +20,7 @@ from __future__ import annotations
 import hashlib
 import math
 import os
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -286,6 +287,7 @@ def _epochs(model: TrajectoryModel, net: torch.nn.Module, loss_fn: Loss, train: 
             state = saved["state"]
     bar = tqdm(total=cfg.epochs, initial=state["epoch"], desc=label, unit="epoch",
                disable=None)
+    started = time.monotonic()
     while state["epoch"] < cfg.epochs and state["bad"] < cfg.patience:
         gen = torch.Generator().manual_seed(cfg.seed * 1000 + stage_seed * 100
                                             + state["epoch"])
@@ -318,6 +320,10 @@ def _epochs(model: TrajectoryModel, net: torch.nn.Module, loss_fn: Loss, train: 
         os.replace(tmp, ckpt)
         bar.update(1)
         bar.set_postfix(train=f"{total / max(count, 1):.3f}", val=f"{val_loss:.3f}")
+        if bar.disable:  # no terminal (a log, CI): tqdm is quiet, so one line per epoch
+            print(f"{label}: epoch {state['epoch']}/{cfg.epochs}, train "
+                  f"{total / max(count, 1):.3f}, val {val_loss:.3f}, "
+                  f"{time.monotonic() - started:.0f} s", file=sys.stderr, flush=True)
     bar.close()
     if state["best_state"] is not None:
         net.load_state_dict(state["best_state"])
