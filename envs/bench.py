@@ -13,15 +13,13 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
-import os
-import platform
 import time
-from importlib.metadata import version
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from testbed.bench.machine import machine
 from testbed.fileio import write_atomic
 from testbed.scenario import load_scenario
 
@@ -97,10 +95,7 @@ def run_env_bench(out: Path, quick: bool = False) -> dict[str, Any]:
     """Measure and write ``out`` (JSON) and a markdown table beside it."""
     steps = 60 if quick else 400
     result: dict[str, Any] = {
-        "machine": {"cpu": platform.processor() or platform.machine(),
-                    "cores": os.cpu_count(), "python": platform.python_version(),
-                    "highway-env": version("highway-env"), "gymnasium": version("gymnasium"),
-                    "eclipse-sumo": version("eclipse-sumo")},
+        "machine": machine(),
         "steps": steps, "scenario": DEFAULT_SCENARIO.name, "envs": {}, "reference": {},
         "ratio_to_raw_highway": {}}
     result["reference"]["raw-intersection-v2-our-config"] = _in_child(

@@ -6,4 +6,5 @@
 - :mod:`testbed.bench.predictor`: the online predictor.
 - :mod:`testbed.bench.battery`: battery throughput and parallel efficiency.
 - ``testbed.control.bench``: the MPC solvers; ``testbed.envs.bench``: the environments.
+- :mod:`testbed.bench.machine`: the ``machine`` entry every bench JSON starts with.
 """

@@ -6,11 +6,11 @@ from __future__ import annotations
 import json
 import multiprocessing as mp
 import os
-import platform
 import time
 from pathlib import Path
 from typing import Any
 
+from testbed.bench.machine import machine
 from testbed.fileio import write_atomic
 
 DEFAULT_BATTERY = Path(__file__).resolve().parents[2] / "scenarios" / "batteries" / \
@@ -136,8 +136,7 @@ def battery_table(result: dict[str, Any]) -> str:
 def run_battery_bench(out: Path, battery: Path | None = None, quick: bool = False
                       ) -> dict[str, Any]:
     """:func:`battery_figures`, written to ``out`` (JSON) and a markdown table beside it."""
-    result = {"machine": {"cpu": platform.processor() or platform.machine(),
-                          "cores": os.cpu_count(), "python": platform.python_version()},
+    result = {"machine": machine(),
               **battery_figures(battery, quick)}
     out.parent.mkdir(parents=True, exist_ok=True)
     write_atomic(out, json.dumps(result, indent=2) + "\n")

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import time
 from pathlib import Path
 from typing import Any
@@ -12,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from testbed.bench.loop import in_child, one_core
+from testbed.bench.machine import machine
 from testbed.bench.sensors import SENSOR_SCENARIO, _record_states
 from testbed.fileio import write_atomic
 
@@ -58,9 +58,7 @@ def run_predictor_bench(out: Path, model: Path | None = None, quick: bool = Fals
     expert and arbiter, three 128x96 cameras resized to the model's input) on one core,
     over sensor frames of the 70-user bench scenario."""
     r = predictor_latency(model, quick)
-    result = {"machine": {"cpu": platform.processor() or platform.machine(),
-                          "cores": os.cpu_count(), "python": platform.python_version(),
-                          "load_average_1min": os.getloadavg()[0]},
+    result = {"machine": machine(),
               "one_core": True, "batch": 1, **r}
     out.parent.mkdir(parents=True, exist_ok=True)
     write_atomic(out, json.dumps(result, indent=2) + "\n")

@@ -35,43 +35,18 @@ beyond a smoke test of ``--quick``.
 from __future__ import annotations
 
 import json
-import os
-import platform
 import time
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
 from testbed.bench.battery import battery_figures, battery_table
 from testbed.bench.loop import DEFAULT_MODEL, in_child, loop_figures, one_core
+from testbed.bench.machine import machine
 from testbed.bench.predictor import predictor_latency
 from testbed.fileio import write_atomic
 
 HEADLINE = "sumo-assisted-cameras-20"
 BUDGET_MS = 100.0
-_PACKAGES = ("numpy", "torch", "casadi", "eclipse-sumo", "libsumo", "highway-env",
-             "gymnasium", "opencv-python-headless", "mcap")
-
-
-def machine() -> dict[str, Any]:
-    """What the figures were measured on."""
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as fh:
-            cpu = next(line.split(":", 1)[1].strip() for line in fh
-                       if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    versions: dict[str, str | None] = {"python": platform.python_version()}
-    for pkg in _PACKAGES:
-        try:
-            versions[pkg] = version(pkg)
-        except PackageNotFoundError:
-            versions[pkg] = None
-    return {"cpu": cpu, "cores": os.cpu_count(), "platform": platform.platform(),
-            "load_average_1min_before": round(os.getloadavg()[0], 2), "versions": versions}
-
-
 def _mpc_rows(quick: bool) -> list[dict[str, Any]]:
     from testbed.control.bench import mpc_grid
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import time
 from pathlib import Path
 from typing import Any
@@ -12,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from testbed.bench.loop import BENCH_DIR, in_child, one_core
+from testbed.bench.machine import machine
 from testbed.fileio import write_atomic
 
 SENSOR_SCENARIO = BENCH_DIR / "queues_70.yaml"
@@ -65,9 +65,7 @@ def run_sensor_bench(out: Path, quick: bool = False) -> dict[str, Any]:
                                 ("sensors-3cameras-night", "night", True),
                                 ("sensors-3cameras-low_sun", "low_sun", True)):
         rows[name] = in_child(_time_sensors, (states, geometry, weather, cams))
-    result = {"machine": {"cpu": platform.processor() or platform.machine(),
-                          "cores": os.cpu_count(), "python": platform.python_version(),
-                          "load_average_1min": os.getloadavg()[0]},
+    result = {"machine": machine(),
               "scenario": SENSOR_SCENARIO.name, "road_users": n_users,
               "image": "3 x 128x96 RGB", "one_core": True, "per_tick": rows}
     out.parent.mkdir(parents=True, exist_ok=True)

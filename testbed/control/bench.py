@@ -20,13 +20,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import platform
 import time
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
 
+from testbed.bench.machine import machine
 from testbed.control.copilot import CoPilotConfig
 from testbed.control.corridor import Corridor
 from testbed.control.motion import UserForecast
@@ -180,7 +180,7 @@ def run_mpc_bench(out: Path, *, seeds: int = 1, max_ticks: int = 400,
               "scenarios": list(SCENARIOS), "seeds": seeds,
               "users_per_solve_mean": round(float(np.mean(users)), 2),
               "users_per_solve_max": int(max(users)), "configs": rows,
-              "machine": platform.processor() or platform.machine()}
+              "machine": machine()}
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2) + "\n")
