@@ -62,27 +62,14 @@ def _env_rate(args: tuple[str, bool, str, int, int]) -> dict[str, Any]:
 
 
 def _raw_highway_rate(args: tuple[bool, int, int]) -> dict[str, Any]:
-    import gymnasium as gym
-
-    # The raw reference: the "highway_env:" prefix imports highway_env for this one
-    # measurement (the package's only importer otherwise is testbed/sim/highway.py, whose
-    # configuration of the world is what the fair reference uses).
-    from testbed.sim.highway import _config
+    # The raw reference (testbed/sim/highway.py, the package's only importer of
+    # highway_env): with the configuration our world gives it, the fair reference, or
+    # with the environment's own default.
+    from testbed.sim.highway import raw_reference
 
     ours, steps, seed = args
-    if ours:
-        sc = load_scenario(DEFAULT_SCENARIO)
-        env = gym.make("highway_env:intersection-v2", config=_config(sc, 60.0),
-                       disable_env_checker=True)
-        action: Any = np.array([0.0, 0.0])
-    else:
-        env = gym.make("highway_env:intersection-v2", disable_env_checker=True)
-        action = 1  # IDLE
-    env.action_space.seed(seed)
-    try:
-        return _stats(_timed(env, steps, seed, action))
-    finally:
-        env.close()
+    sc = load_scenario(DEFAULT_SCENARIO) if ours else None
+    return _stats(raw_reference(sc, seed, steps)["step_s"])
 
 
 def _in_child(fn: Any, arg: Any) -> Any:

@@ -136,37 +136,16 @@ def _raw_highway(args: tuple[str, int, int, float | None]) -> dict[str, Any]:
     """Raw highway-env ``intersection-v2`` with our world's configuration of the scenario
     (10 Hz continuous control, its traffic), stepped with a constant action after the
     same warm-up as our world's (the middle of the scenario's range; not timed)."""
-    import time
-
-    import gymnasium as gym
-
-    from testbed.sim.highway import _config
+    from testbed.sim.highway import raw_reference
 
     path, seed, ticks, warmup = args
     one_core()
     sc = _scenario(path, warmup)
-    env = gym.make("highway_env:intersection-v2", config=_config(sc, 3600.0),
-                   disable_env_checker=True)
-    try:
-        env.reset(seed=seed)
-        action = np.array([0.0, 0.0])
-        for _ in range(int(round(0.5 * sum(sc.traffic.warmup_s) / sc.step_s))):
-            env.step(action)
-        step_s: list[float] = []
-        users: list[int] = []
-        while len(step_s) < ticks:
-            t0 = time.perf_counter()
-            _, _, terminated, truncated, _ = env.step(action)
-            step_s.append(time.perf_counter() - t0)
-            users.append(len(env.unwrapped.road.vehicles) - 1)  # type: ignore[attr-defined]
-            if terminated or truncated:
-                seed += 1
-                env.reset(seed=seed)
-    finally:
-        env.close()
-    tick_ms = 1e3 * float(np.mean(step_s))
+    ref = raw_reference(sc, seed, ticks, int(round(0.5 * sum(sc.traffic.warmup_s) / sc.step_s)),
+                        duration_s=3600.0)
+    tick_ms = 1e3 * float(np.mean(ref["step_s"]))
     return {"tick_ms": tick_ms, "step_ms": tick_ms, "read_ms": 0.0,
-            "road_users": float(np.mean(users)),
+            "road_users": float(np.mean(ref["road_users"])),
             "real_time_factor": sc.step_s / (tick_ms / 1e3)}
 
 

@@ -105,6 +105,44 @@ def _make_env(cfg: dict[str, Any]) -> Any:
     return gym.make("intersection-v2", config=cfg, disable_env_checker=True)
 
 
+def raw_reference(scenario: Scenario | None, seed: int, ticks: int, warmup_ticks: int = 0,
+                  duration_s: float = 60.0) -> dict[str, list[float]]:
+    """Reference figure for benchmarks: plain highway-env ``intersection-v2`` stepped with
+    a constant action (none of our world, driver or checks). ``scenario``: with the
+    configuration our world gives it (10 Hz continuous control, its traffic); None: the
+    environment's own default (1 Hz meta-actions, action IDLE).
+
+    Returns:
+        ``step_s``: each timed step's wall-clock seconds (``ticks`` of them, after
+        ``warmup_ticks`` untimed ones; an episode that ends is reset with the next seed,
+        untimed), ``road_users``: the other vehicles at each timed step.
+    """
+    if scenario is not None:
+        env = _make_env(_config(scenario, duration_s))
+        action: Any = np.array([0.0, 0.0])
+    else:
+        env = gym.make("intersection-v2", disable_env_checker=True)
+        action = 1  # IDLE
+    env.action_space.seed(seed)
+    step_s: list[float] = []
+    users: list[float] = []
+    try:
+        env.reset(seed=seed)
+        for _ in range(warmup_ticks):
+            env.step(action)
+        while len(step_s) < ticks:
+            t0 = time.perf_counter()
+            _, _, terminated, truncated, _ = env.step(action)
+            step_s.append(time.perf_counter() - t0)
+            users.append(float(len(env.unwrapped.road.vehicles) - 1))
+            if terminated or truncated:
+                seed += 1
+                env.reset(seed=seed)
+    finally:
+        env.close()
+    return {"step_s": step_s, "road_users": users}
+
+
 def _to_map(xy: Any) -> np.ndarray:
     arr = np.asarray(xy, dtype=np.float64)
     return arr * np.array([1.0, -1.0])
@@ -374,4 +412,4 @@ class HighwayWorld(World):
 
 BACKENDS.register("highway", HighwayWorld)
 
-__all__ = ["SUB_STEPS", "HighwayWorld", "load_road"]
+__all__ = ["SUB_STEPS", "HighwayWorld", "load_road", "raw_reference"]
