@@ -67,6 +67,7 @@ def test_train_then_evaluate(dataset: Path, tmp_path: Path) -> None:
     # the odometry expert is exact on these constant-turn-rate drives
     assert s["odometry_l2_3s_m"] < 0.05
     assert s["split"] == "test"
+    assert set(s["episode_bootstrap"]) == {"detected_p5", "undershoot_p5"}
     assert main(["evaluate", "--model", str(model), "--data", str(dataset),
                  "--out", str(tmp_path / "val"), "--split", "val"]) == 0
     v = json.loads((tmp_path / "val" / "summary.json").read_text())
@@ -90,3 +91,22 @@ def test_cli_errors_name_the_file(tmp_path: Path, capsys: pytest.CaptureFixture[
         main(["evaluate", "--model", str(bad), "--data", str(tmp_path),
               "--out", str(tmp_path / "e"), "--split", "train"])
     assert exc.value.code == 2
+
+
+def test_episode_bootstrap_draws_whole_episodes() -> None:
+    import numpy as np
+
+    from testbed.predict.evaluate import Errors, episode_bootstrap
+
+    # 20 episodes of 50 samples, one horizon; both experts' true error 3 m (uncertain).
+    # Episodes 0-9 are detected (estimate 3 m), 10-19 are missed (1 m): the share is 50 %.
+    true = np.full((1000, 2, 1), 3.0)
+    est = np.where(np.repeat(np.arange(20), 50)[:, None, None] < 10, 3.0, 1.0) * np.ones(
+        (1000, 2, 1))
+    episodes = np.repeat(np.arange(20), 50)
+    b = episode_bootstrap(Errors(true, est), episodes, 2.54, resamples=2000)
+    # Whole episodes drawn (20 coin flips, sd 11 points): the 5th percentile is near
+    # 50 - 1.645 * 11 = 32 %; drawing samples (1000 flips) would give 47 %.
+    assert 0.25 < b["detected_p5"] < 0.40
+    assert b["undershoot_p5"] is None  # no certain case at all
+    assert episode_bootstrap(Errors(true, est), episodes, 2.54, resamples=2000) == b

@@ -107,6 +107,32 @@ def headline(errors: Errors, threshold_m: float) -> dict[str, Any]:
     }
 
 
+def episode_bootstrap(errors: Errors, episodes: npt.ArrayLike, threshold_m: float,
+                      resamples: int = 4000, seed: int = 0) -> dict[str, float | None]:
+    """One-sided 95 % lower bounds (5th percentiles) of the detected and undershoot
+    shares, from a bootstrap over episodes: the samples of one episode are not
+    independent, so whole episodes are drawn with replacement. Model choices are made on
+    validation with these (a choice is taken when each bound meets its target)."""
+    uncertain: npt.NDArray[np.bool_] = np.asarray((errors.true_m > threshold_m).all(axis=1))
+    flagged: npt.NDArray[np.bool_] = np.asarray(errors.best_estimate_m >= threshold_m)
+    _, inv = np.unique(np.asarray(episodes), return_inverse=True)
+    k = int(inv.max()) + 1 if len(inv) else 0
+
+    def per_episode(mask: npt.NDArray[np.bool_]) -> FloatArray:
+        return np.asarray(np.bincount(inv, weights=mask.sum(axis=1), minlength=k), np.float64)
+
+    counts = {"detected": (per_episode(flagged & uncertain), per_episode(uncertain)),
+              "undershoot": (per_episode(~flagged & ~uncertain), per_episode(~uncertain))}
+    draws = np.random.default_rng(seed).integers(0, max(k, 1), size=(resamples, k))
+    out: dict[str, float | None] = {}
+    for name, (hit, of) in counts.items():
+        total = of[draws].sum(axis=1)
+        ok = total > 0
+        out[f"{name}_p5"] = (float(np.percentile(hit[draws].sum(axis=1)[ok] / total[ok], 5))
+                             if k and ok.any() else None)
+    return out
+
+
 def variant_row(model: TrajectoryModel, data: Prepared, errors: Errors,
                 full_ll: float | None) -> dict[str, Any]:
     """Table I columns of one variant (its variational expert)."""
@@ -172,6 +198,9 @@ def markdown(summary: dict[str, Any]) -> str:
     for k in ("better_expert_picked_share", "better_expert_picked_share_3s", "uncertain_share",
               "uncertain_detected_share", "certain_undershoot_share", "trust_share"):
         lines.append(f"| {k} | {_fmt(s[k])} |")
+    for k, v in s.get("episode_bootstrap", {}).items():
+        lines.append(f"| {k.replace('_p5', '')} share, 5th percentile over episodes "
+                     f"(bootstrap) | {_fmt(v)} |")
     for k, v in s["estimator_mean_error_m"].items():
         lines.append(f"| mean estimate error, {k} [m] | {_fmt(v)} |")
     lines += ["", "## Table I: ablation (variational expert)", "",

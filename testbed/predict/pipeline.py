@@ -24,6 +24,7 @@ from testbed.logs.dataset_store import Dataset, split_of
 from testbed.predict.evaluate import (
     by_class,
     curves,
+    episode_bootstrap,
     expert_results,
     headline,
     plots,
@@ -171,6 +172,8 @@ def run_evaluation(model_path: Path, data_dir: Path, out: Path, split: str = "te
         "test_samples": int(len(test)),
         "test_episodes": len(set(arrays.episode.tolist())),
         **headline(errors, model.spec.threshold_m)}
+    summary["episode_bootstrap"] = episode_bootstrap(errors, arrays.episode,
+                                                     model.spec.threshold_m)
     summary["ablation"] = {"full": full}
     for child in ALL_CHILDREN:
         path = ablation_path(Path(model_path), child)
