@@ -111,8 +111,9 @@ def rates(pairs: list[dict[str, Any]]) -> dict[str, object]:
     }
 
 
-def _job_key(job: PairedJob) -> str:
-    return json.dumps([job.scenario, job.seed, job.mode])
+def _key(scenario: object, seed: object, mode: object) -> str:
+    """A journal entry's key: an episode's (scenario file, seed, mode)."""
+    return json.dumps([scenario, seed, mode])
 
 
 def _journal(path: Path, header: dict[str, Any], jobs: list[PairedJob], resume: bool
@@ -139,7 +140,7 @@ def _journal(path: Path, header: dict[str, Any], jobs: list[PairedJob], resume: 
     if first != header:
         raise InputError("--resume", str(path), f"written with other settings ({first}); "
                          f"this run has {header}")
-    wanted = {_job_key(j) for j in jobs}
+    wanted = {_key(j.scenario, j.seed, j.mode) for j in jobs}
     done: dict[str, dict[str, Any]] = {}
     for line in lines[1:]:
         try:
@@ -170,11 +171,11 @@ def paired_eval(scenarios: list[str], profile: str, seeds: int, workers: int, ou
     header = {"profile": profile, "cameras": cameras,
               "assistance": json.loads(json.dumps(dict(extra)))}
     done = _journal(journal, header, jobs, resume)
-    todo = [j for j in jobs if _job_key(j) not in done]
+    todo = [j for j in jobs if _key(j.scenario, j.seed, j.mode) not in done]
     results: list[dict[str, Any]] = list(done.values())
     with journal.open("a") as fh:
         for res in run_many(todo, workers, desc="paired", fn=run_job, done=results):
-            key = json.dumps([res["scenario_file"], res["seed"], res["mode"]])
+            key = _key(res["scenario_file"], res["seed"], res["mode"])
             fh.write(json.dumps({"key": key, "result": res}) + "\n")
             fh.flush()
             results.append(res)

@@ -322,8 +322,7 @@ class EpisodeLogWriter:
             try:
                 data = _ENCODER.encode(message).encode()
             except ValueError as err:  # Foxglove's JSON parser refuses NaN/Infinity too
-                raise LogError(f"{self.partial}: {topic}: non-finite number in message"
-                               ) from err
+                raise self._non_finite(topic) from err
         channel_id = self._channel(topic, schema_name)
         seq = self._sequence.get(channel_id, 0)
         self._sequence[channel_id] = seq + 1
