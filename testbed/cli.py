@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import os
 import sys
 from pathlib import Path
@@ -84,7 +85,7 @@ def _cmd_paired_eval(args: argparse.Namespace) -> int:
             raise InputError(s, "", "scenario file not found")
     if args.seeds < 1 or args.workers < 1:
         raise InputError("--seeds/--workers", "", "must be >= 1")
-    assistance = None
+    assistance: dict[str, object] | None = None
     if args.model:
         from testbed.predict.model import TrajectoryModel
 
@@ -93,11 +94,65 @@ def _cmd_paired_eval(args: argparse.Namespace) -> int:
             raise InputError("--model", "", f"model file not found: {model}")
         TrajectoryModel.load(model)  # a wrong or corrupt file: InputError naming it
         assistance = {"model": str(model)}
+    if args.gate:
+        assistance = {**(assistance or {}), **_gate_overrides(args.gate)}
     # The trained predictor reads the cameras; the odometry stand-in does not.
     result = paired_eval(args.scenarios, args.profile, args.seeds, args.workers,
                          Path(args.out), name=args.name,
                          cameras=args.cameras or bool(args.model), assistance=assistance,
-                         resume=args.resume)
+                         resume=args.resume, seed_start=args.seed_start)
+    print(table_md(result))
+    return 0
+
+
+#: Gate settings ``paired-eval --gate NAME=VALUE`` can override (``AssistanceConfig``).
+_GATE_FIELDS = {"p_on": float, "ttc_on_s": float, "min_confidence": float,
+                "p_within_ttc_s": float, "onset_ticks": int}
+
+
+def _gate_overrides(items: list[str]) -> dict[str, object]:
+    from testbed.scenario import AssistanceConfig
+
+    out: dict[str, object] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or key not in _GATE_FIELDS:
+            raise InputError("--gate", item, f"expected NAME=VALUE with NAME one of "
+                             f"{', '.join(_GATE_FIELDS)}")
+        try:
+            out[key] = _GATE_FIELDS[key](value)
+        except ValueError:
+            raise InputError("--gate", item, f"{key} needs a number") from None
+    try:
+        AssistanceConfig(**out)  # type: ignore[arg-type]
+    except ValueError as exc:
+        raise InputError("--gate", " ".join(items), str(exc).splitlines()[-1]) from None
+    return out
+
+
+def _cmd_tune_gate(args: argparse.Namespace) -> int:
+    from testbed.battery.gate_tuning import table_md, tune_gate
+
+    for s in args.scenarios:
+        if not Path(s).is_file():
+            raise InputError(s, "", "scenario file not found")
+    if args.seeds < 1 or args.workers < 1 or args.seed_start < 0:
+        raise InputError("--seeds/--workers/--seed-start", "",
+                         "need seeds >= 1, workers >= 1, seed-start >= 0")
+    if not (math.isfinite(args.lead_min) and args.lead_min >= 0):
+        raise InputError("--lead-min", str(args.lead_min), "must be a number >= 0")
+    model = None
+    if args.model:
+        from testbed.predict.model import TrajectoryModel
+
+        path = Path(args.model).resolve()
+        if not path.is_file():
+            raise InputError("--model", "", f"model file not found: {path}")
+        TrajectoryModel.load(path)  # a wrong or corrupt file: InputError naming it
+        model = str(path)
+    result = tune_gate(args.scenarios, args.profile, args.seeds, args.workers, Path(args.out),
+                       seed_start=args.seed_start, name=args.name, model=model,
+                       lead_min_s=args.lead_min, resume=args.resume)
     print(table_md(result))
     return 0
 
@@ -368,7 +423,27 @@ def build_parser() -> argparse.ArgumentParser:
     pe.add_argument("--out", required=True, help="output directory")
     pe.add_argument("--resume", action="store_true",
                     help="continue the run recorded in OUT/NAME.jobs.jsonl")
+    pe.add_argument("--seed-start", type=int, default=0,
+                    help="first seed (seeds SEED_START..SEED_START+N-1)")
+    pe.add_argument("--gate", action="append", default=[], metavar="NAME=VALUE",
+                    help=f"override a gate setting ({', '.join(_GATE_FIELDS)}); repeatable")
     pe.set_defaults(func=_cmd_paired_eval)
+    tg = sub.add_parser("tune-gate", help="replay gate settings over shadow-run driver-only "
+                                          "episodes of validation seeds: nuisance and lead")
+    tg.add_argument("scenarios", nargs="+", help="scenario YAML files")
+    tg.add_argument("--profile", default="distracted", help="driver profile")
+    tg.add_argument("--seeds", type=int, default=20, help="seeds per scenario")
+    tg.add_argument("--seed-start", type=int, default=100,
+                    help="first seed (default 100: apart from paired-eval's 0..N-1)")
+    tg.add_argument("--workers", type=int, default=2)
+    tg.add_argument("--model", default=None, help="trained predictor (turns the cameras on)")
+    tg.add_argument("--lead-min", type=float, default=1.0,
+                    help="lead [s] of the first intervention that counts as in time")
+    tg.add_argument("--name", default="gate_tuning", help="output name")
+    tg.add_argument("--out", required=True, help="output directory")
+    tg.add_argument("--resume", action="store_true",
+                    help="continue the run recorded in OUT/NAME.jobs.jsonl")
+    tg.set_defaults(func=_cmd_tune_gate)
     renders = sub.add_parser("renders", help="camera contact sheets of every library "
                                              "intersection and weather")
     renders.add_argument("--out", required=True, help="output directory")

@@ -257,8 +257,8 @@ class AssistanceConfig:
             stand-in predicts the driver.
         mpc_deadline_s: wall-clock budget of an MPC solve; none (the default) keeps the
             episode deterministic (a deadline makes outcomes depend on the machine's load).
-        p_on, ttc_on_s, min_confidence: the gate's onset thresholds (none: the defaults
-            of ``testbed.control.GateConfig``).
+        p_on, ttc_on_s, min_confidence, p_within_ttc_s, onset_ticks: the gate's onset
+            settings (none: the defaults of ``testbed.control.GateConfig``).
     """
 
     __pydantic_config__ = _STRICT
@@ -268,8 +268,17 @@ class AssistanceConfig:
     p_on: float | None = None
     ttc_on_s: float | None = None
     min_confidence: float | None = None
+    p_within_ttc_s: float | None = None
+    onset_ticks: int | None = None
 
     def __post_init__(self) -> None:
+        if self.p_within_ttc_s is not None and not (math.isfinite(self.p_within_ttc_s)
+                                                    and 0.0 < self.p_within_ttc_s <= 6.0):
+            raise ValueError(f"assistance.p_within_ttc_s: must be in (0, 6], got "
+                             f"{self.p_within_ttc_s}")
+        if self.onset_ticks is not None and not 1 <= self.onset_ticks <= 50:
+            raise ValueError(f"assistance.onset_ticks: must be in [1, 50], got "
+                             f"{self.onset_ticks}")
         if self.mpc_deadline_s is not None:
             _positive("assistance.mpc_deadline_s", self.mpc_deadline_s)
         for name in ("p_on", "min_confidence"):

@@ -41,10 +41,15 @@ from testbed.fileio import write_atomic
 from testbed.loop.paired import pair_record
 from testbed.scenario import DriverConfig, Mode, load_scenario
 
+#: The mode of a monitor-only episode (``PairedJob.mode``): the driver-only episode, with
+#: the co-pilot deciding along it and correcting nothing (``ParallelAutonomy.shadow``).
+SHADOW = "shadow"
+
 
 @dataclass(frozen=True, slots=True)
 class PairedJob:
-    """One side of a pair: scenario file, seed, driver profile, mode and overrides."""
+    """One side of a pair: scenario file, seed, driver profile, mode (``driver-only``,
+    ``assisted`` or ``shadow``) and overrides."""
 
     scenario: str
     seed: int
@@ -67,11 +72,19 @@ def run_job(job: PairedJob) -> dict[str, object]:
         sc = replace(sc, driver=DriverConfig(profile=job.profile),
                      sensors=replace(sc.sensors, cameras=job.cameras),
                      assistance=replace(sc.assistance, **dict(job.assistance)))
-        setup = prepare(sc, seed=job.seed, mode=Mode(job.mode))
+        shadow = job.mode == SHADOW
+        setup = prepare(sc, seed=job.seed, mode=Mode.ASSISTED if shadow else Mode(job.mode))
         copilot = make_copilot(setup)
-        summary = run_episode(setup, copilot).summary
+        if shadow:
+            copilot.shadow = True  # type: ignore[attr-defined]
+        result = run_episode(setup, copilot)
+        if shadow:
+            from testbed.battery.gate_tuning import shadow_record
+
+            return {**shadow_record(result, copilot.decisions),  # type: ignore[attr-defined]
+                    "scenario_file": job.scenario, "mode": SHADOW, "failed": False}
         solve_ms = [iv.solve_s * 1e3 for iv in getattr(copilot, "interventions", [])]
-        return {**summary, "scenario_file": job.scenario, "failed": False,
+        return {**result.summary, "scenario_file": job.scenario, "failed": False,
                 "solve_ms": solve_ms}
     except Exception as exc:  # reported per episode; the evaluation goes on
         return {"scenario_file": job.scenario, "seed": job.seed, "mode": job.mode,
@@ -111,12 +124,12 @@ def rates(pairs: list[dict[str, Any]]) -> dict[str, object]:
     }
 
 
-def _key(scenario: object, seed: object, mode: object) -> str:
+def job_key(scenario: object, seed: object, mode: object) -> str:
     """A journal entry's key: an episode's (scenario file, seed, mode)."""
     return json.dumps([scenario, seed, mode])
 
 
-def _journal(path: Path, header: dict[str, Any], jobs: list[PairedJob], resume: bool
+def open_journal(path: Path, header: dict[str, Any], jobs: list[PairedJob], resume: bool
              ) -> dict[str, dict[str, Any]]:
     """The episodes already finished in ``path`` (job key -> result), for a resume; starts
     the journal (its header line) otherwise.
@@ -140,7 +153,7 @@ def _journal(path: Path, header: dict[str, Any], jobs: list[PairedJob], resume: 
     if first != header:
         raise InputError("--resume", str(path), f"written with other settings ({first}); "
                          f"this run has {header}")
-    wanted = {_key(j.scenario, j.seed, j.mode) for j in jobs}
+    wanted = {job_key(j.scenario, j.seed, j.mode) for j in jobs}
     done: dict[str, dict[str, Any]] = {}
     for line in lines[1:]:
         try:
@@ -158,24 +171,26 @@ def _journal(path: Path, header: dict[str, Any], jobs: list[PairedJob], resume: 
 def paired_eval(scenarios: list[str], profile: str, seeds: int, workers: int, out: Path,
                 *, name: str | None = None, cameras: bool = False,
                 assistance: dict[str, Any] | None = None,
-                resume: bool = False) -> dict[str, object]:
-    """Run every scenario x seed paired; write ``out/NAME.json`` and ``out/NAME.md``.
+                resume: bool = False, seed_start: int = 0) -> dict[str, object]:
+    """Run every scenario x seed (``seed_start`` .. ``seed_start + seeds - 1``) paired;
+    write ``out/NAME.json`` and ``out/NAME.md``.
 
     ``resume``: continue the run recorded in ``out/NAME.jobs.jsonl`` (same settings).
     """
     extra = tuple(sorted((assistance or {}).items()))
     jobs = [PairedJob(s, seed, profile, str(mode), cameras, extra) for s in scenarios
-            for seed in range(seeds) for mode in (Mode.DRIVER_ONLY, Mode.ASSISTED)]
+            for seed in range(seed_start, seed_start + seeds)
+            for mode in (Mode.DRIVER_ONLY, Mode.ASSISTED)]
     name = name or f"paired_{profile}"
     journal = out / f"{name}.jobs.jsonl"
     header = {"profile": profile, "cameras": cameras,
               "assistance": json.loads(json.dumps(dict(extra)))}
-    done = _journal(journal, header, jobs, resume)
-    todo = [j for j in jobs if _key(j.scenario, j.seed, j.mode) not in done]
+    done = open_journal(journal, header, jobs, resume)
+    todo = [j for j in jobs if job_key(j.scenario, j.seed, j.mode) not in done]
     results: list[dict[str, Any]] = list(done.values())
     with journal.open("a") as fh:
         for res in run_many(todo, workers, desc="paired", fn=run_job, done=results):
-            key = _key(res["scenario_file"], res["seed"], res["mode"])
+            key = job_key(res["scenario_file"], res["seed"], res["mode"])
             fh.write(json.dumps({"key": key, "result": res}) + "\n")
             fh.flush()
             results.append(res)
@@ -201,7 +216,8 @@ def paired_eval(scenarios: list[str], profile: str, seeds: int, workers: int, ou
            "fallbacks": sum(int(a["mpc"]["fallbacks"]) for a in assisted),
            "soft": sum(int(a["mpc"]["soft"]) for a in assisted)}
     result: dict[str, object] = {
-        "profile": profile, "seeds": seeds, "scenarios": scenarios, "cameras": cameras,
+        "profile": profile, "seeds": seeds, "seed_start": seed_start, "scenarios": scenarios,
+        "cameras": cameras,
         "assistance": dict(extra), "overall": rates(pairs),
         "by_class": {k: rates(v) for k, v in sorted(groups.items())}, "mpc": mpc,
         "failures": failures, "pairs": pairs}

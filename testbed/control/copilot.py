@@ -107,6 +107,10 @@ class ParallelAutonomy(CoPilot):
         motion: the other road users' motion model (constant turn rate and velocity by
             default; ``testbed.control.motion``).
         predictor_label: which predictor this is, for the episode summary.
+        shadow: monitor only: predict, assess and decide every tick (``decisions``), but
+            apply the driver's control unchanged and solve no MPC. The episode is then
+            the driver-only episode of the same seed, with the gate's decisions along it
+            (``testbed tune-gate`` replays other gate settings over them).
     """
 
     config: CoPilotConfig = DEFAULT_COPILOT
@@ -115,6 +119,7 @@ class ParallelAutonomy(CoPilot):
     predictor: Predictor | OdometryPredictor = field(default_factory=OdometryPredictor)
     motion: UserMotion = field(default_factory=ConstantTurnRate)
     predictor_label: str = "odometry-ctrv"
+    shadow: bool = False
     decisions: list[Decision] = field(default_factory=list, init=False)
     interventions: list[Intervention] = field(default_factory=list, init=False)
     _frame: SensorFrame | None = field(default=None, init=False)
@@ -164,7 +169,9 @@ class ParallelAutonomy(CoPilot):
         decision = self.gate.decide(risk)
         self.decisions.append(decision)
         t3 = clock()
-        if decision.action is GateAction.INTERVENE:
+        if self.shadow:
+            cmd = control
+        elif decision.action is GateAction.INTERVENE:
             cmd = self._intervene(world, control, prediction)
         else:
             self.mpc.reset()

@@ -2,8 +2,9 @@
 not chatter.
 
 Onset needs the risk to be high (collision probability or time-to-collision past the
-onset thresholds); release needs it to be low (past the release thresholds, which sit
-on the safe side of the onset ones) for ``release_ticks`` ticks in a row, and not before
+onset thresholds) for ``onset_ticks`` ticks in a row; release needs it to be low (past
+the release thresholds, which sit on the safe side of the onset ones) for
+``release_ticks`` ticks in a row, and not before
 ``min_on_ticks`` ticks of the episode's current action. Between the two bands the
 current action holds. A WARN turns into INTERVENE as soon as the prediction is trusted;
 an INTERVENE is kept until release even if the confidence drops meanwhile (committing
@@ -28,6 +29,9 @@ class GateConfig:
         ttc_on_s, ttc_off_s: time-to-collision at or below which risk is high / above
             which it is low (with ``p_off``).
         min_confidence: confidence at or above which the prediction is trusted.
+        onset_ticks: consecutive high-risk ticks before an onset (1: the first one). A
+            conflict that the prediction shows for one tick and not the next is mostly
+            the prediction's flicker; a real one stays.
         min_on_ticks: ticks a WARN or INTERVENE lasts at least.
         release_ticks: consecutive low-risk ticks before going back to PASS.
         require_hold: the collision probability that counts is the smaller of the
@@ -46,6 +50,7 @@ class GateConfig:
     ttc_on_s: float = 1.0
     ttc_off_s: float = 2.0
     min_confidence: float = 0.8
+    onset_ticks: int = 1
     min_on_ticks: int = 5
     release_ticks: int = 3
     require_hold: bool = True
@@ -60,8 +65,9 @@ class GateConfig:
             raise ValueError("GateConfig.min_confidence must be in [0, 1]")
         if self.p_within_ttc_s is not None and not self.p_within_ttc_s > 0:
             raise ValueError("GateConfig.p_within_ttc_s must be > 0 or None")
-        if self.min_on_ticks < 1 or self.release_ticks < 1:
-            raise ValueError("GateConfig: min_on_ticks and release_ticks must be >= 1")
+        if self.min_on_ticks < 1 or self.release_ticks < 1 or self.onset_ticks < 1:
+            raise ValueError("GateConfig: onset_ticks, min_on_ticks and release_ticks must "
+                             "be >= 1")
 
 
 DEFAULT_GATE = GateConfig()
@@ -75,10 +81,12 @@ class Gate:
     action: GateAction = field(default=GateAction.PASS, init=False)
     _ticks_in_action: int = field(default=0, init=False)
     _low_ticks: int = field(default=0, init=False)
+    _high_ticks: int = field(default=0, init=False)
 
     def reset(self) -> None:
         """Back to PASS (a new episode)."""
         self.action, self._ticks_in_action, self._low_ticks = GateAction.PASS, 0, 0
+        self._high_ticks = 0
 
     def decide(self, risk: Risk) -> Decision:
         """The action for this tick, given the risk monitor's estimate."""
@@ -94,10 +102,11 @@ class Gate:
         low = p <= c.p_off and ttc > c.ttc_off_s
         confident = risk.prediction_valid and risk.confidence >= c.min_confidence
         self._low_ticks = self._low_ticks + 1 if low else 0
+        self._high_ticks = self._high_ticks + 1 if high else 0
         self._ticks_in_action += 1
         prev = self.action
         if prev is GateAction.PASS:
-            if high:
+            if self._high_ticks >= c.onset_ticks:
                 new, reason = (GateAction.INTERVENE if confident else GateAction.WARN), "onset"
             else:
                 new, reason = prev, ""

@@ -60,6 +60,10 @@ def copilot_config(assistance: AssistanceConfig, tick_s: float) -> Any:
                                    ttc_off_s=max(gate.ttc_off_s, assistance.ttc_on_s + 1.0))
     if assistance.min_confidence is not None:
         gate = dataclasses.replace(gate, min_confidence=assistance.min_confidence)
+    if assistance.p_within_ttc_s is not None:
+        gate = dataclasses.replace(gate, p_within_ttc_s=assistance.p_within_ttc_s)
+    if assistance.onset_ticks is not None:
+        gate = dataclasses.replace(gate, onset_ticks=assistance.onset_ticks)
     mpc = dataclasses.replace(cfg.mpc, deadline_s=assistance.mpc_deadline_s)
     return dataclasses.replace(cfg, gate=gate, mpc=mpc, tick_s=tick_s)
 

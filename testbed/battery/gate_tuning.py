@@ -1,0 +1,272 @@
+"""Gate tuning on validation seeds: record the co-pilot's risk along driver-only episodes,
+then replay gate settings over the record.
+
+``testbed tune-gate`` runs each (scenario, seed) once in shadow mode
+(``ParallelAutonomy.shadow``): the predictor, the risk monitor and the gate run every
+tick, and the driver's control goes through unchanged, so the episode is the driver-only
+episode of that seed (same random streams; warnings do not change the driver). Its risk
+estimates are kept per tick. Any gate setting is then replayed over them up to its first
+INTERVENE, which is as far as the closed loop would follow the same path:
+
+- nuisance (a non-hazardous episode with an intervention) is exact: the assisted run is
+  the driver-only run until the first intervention, so an episode the replay leaves
+  without one has none in closed loop either, and one with an onset has it at that tick;
+- on hazardous episodes the replay gives the first intervention's lead over the critical
+  moment (the collision, or the tick of the smallest time-to-collision); whether the
+  correction then avoids the collision needs the closed loop (``testbed paired-eval``).
+
+The seeds of a tuning run must not be those the evaluation reports (the paired
+evaluation uses 0..19; tuning uses 100.. by default).
+
+A setting is *admissible* when every driver-only collision whose first intervention the
+default gate gives at least ``lead_min_s`` of lead still gets that much; among the
+admissible settings the pick has the least nuisance, then the most hazardous episodes
+covered, then the fewest changes from the default.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from testbed.battery.calibrate import wilson
+from testbed.battery.paired import SHADOW, PairedJob, job_key, open_journal, run_job
+from testbed.battery.pool import run_many
+from testbed.control.gate import DEFAULT_GATE, Gate, GateConfig
+from testbed.datatypes import Decision, GateAction, Risk
+from testbed.errors import InputError
+from testbed.fileio import write_atomic
+from testbed.loop.episode import EpisodeResult
+
+#: Per-tick risk fields kept from a shadow episode (columns of ``trace``).
+TRACE_FIELDS = ("time_s", "p_collision", "p_collision_hold", "min_ttc_s", "hold_ttc_s",
+                "confidence", "prediction_valid")
+
+#: The settings tried (each combination), by ``GateConfig`` field.
+GRID: dict[str, tuple[Any, ...]] = {
+    "p_on": (0.8, 0.9, 0.95, 1.0),
+    "p_within_ttc_s": (1.0, 1.25, 1.5, 1.75, 2.0),
+    "ttc_on_s": (0.5, 0.7, 0.8, 0.9, 1.0),
+    "min_confidence": (0.8, 0.9, 0.95),
+    "onset_ticks": (1, 2, 3),
+}
+
+#: Summary fields of the driver-only episode kept in a shadow record.
+_EPISODE_FIELDS = ("scenario", "seed", "driver_profile", "intersection", "manoeuvre",
+                   "outcome", "collision", "hazardous", "min_ttc_s", "duration_s")
+
+
+def _number(v: float) -> float | None:
+    """JSON-safe: inf (no conflict) as None, NaN as the string 'nan'."""
+    if math.isnan(v):
+        return "nan"  # type: ignore[return-value]
+    return None if math.isinf(v) else v
+
+
+def _float(v: object) -> float:
+    if v is None:
+        return math.inf
+    return math.nan if v == "nan" else float(v)  # type: ignore[arg-type]
+
+
+def shadow_record(result: EpisodeResult, decisions: Sequence[Decision]) -> dict[str, Any]:
+    """The driver-only summary of a shadow episode, its critical moment (``critical_s``:
+    the collision, else the tick of the smallest finite time-to-collision, else None) and
+    the per-tick risk (``trace``: a list per field of ``TRACE_FIELDS``)."""
+    s = result.summary
+    critical: float | None = None
+    if s.get("collision"):
+        critical = float(s["duration_s"])  # type: ignore[arg-type]
+    else:
+        finite = [(t.ttc_s, t.time_s) for t in result.ticks if math.isfinite(t.ttc_s)]
+        critical = min(finite)[1] if finite else None
+    cols: dict[str, list[Any]] = {f: [] for f in TRACE_FIELDS}
+    for d in decisions:
+        r = d.risk
+        for f, v in zip(TRACE_FIELDS, (r.time_s, r.p_collision, r.p_collision_hold,
+                                       r.min_ttc_s, r.hold_ttc_s, r.confidence,
+                                       float(r.prediction_valid)), strict=True):
+            cols[f].append(_number(float(v)))
+    return {**{k: s.get(k) for k in _EPISODE_FIELDS}, "critical_s": critical,
+            "default_first_intervention_s": s.get("first_intervention_s"), "trace": cols}
+
+
+def risks(record: dict[str, Any]) -> list[Risk]:
+    """The per-tick risk estimates of a shadow record, as the gate saw them."""
+    c = record["trace"]
+    return [Risk(_float(t), _float(p), _float(ph), _float(ttc), _float(hold), _float(conf),
+                 "", 0, bool(valid))
+            for t, p, ph, ttc, hold, conf, valid in zip(*(c[f] for f in TRACE_FIELDS),
+                                                        strict=True)]
+
+
+def first_intervention(ticks: Sequence[Risk], config: GateConfig) -> float | None:
+    """The time of the first INTERVENE the gate ``config`` gives over ``ticks`` (None)."""
+    gate = Gate(config)
+    for r in ticks:
+        if gate.decide(r).action is GateAction.INTERVENE:
+            return r.time_s
+    return None
+
+
+def _admissible_p_off(cfg: GateConfig, changes: dict[str, Any]) -> GateConfig:
+    """``cfg`` with ``changes``; the release bands follow an onset moved past them (as
+    ``testbed.loop.assist.copilot_config`` does)."""
+    out = dataclasses.replace(cfg, **changes)
+    return dataclasses.replace(out, p_off=min(out.p_off, out.p_on / 3.0),
+                               ttc_off_s=max(out.ttc_off_s, out.ttc_on_s + 1.0))
+
+
+def settings(grid: dict[str, tuple[Any, ...]] = GRID,
+             base: GateConfig = DEFAULT_GATE) -> list[dict[str, Any]]:
+    """Every combination of ``grid`` as a dict of changed fields (the default's own value
+    left out), the default first."""
+    names = list(grid)
+    out: list[dict[str, Any]] = [{}]
+    for values in itertools.product(*(grid[n] for n in names)):
+        ch = {n: v for n, v in zip(names, values, strict=True) if getattr(base, n) != v}
+        if ch:
+            out.append(ch)
+    return out
+
+
+def score(records: Sequence[dict[str, Any]], ticks: Sequence[Sequence[Risk]],
+          changes: dict[str, Any], lead_min_s: float,
+          base: GateConfig = DEFAULT_GATE) -> dict[str, Any]:
+    """One setting's replay over every record: nuisance, and per hazardous episode the
+    lead of its first intervention over the critical moment."""
+    cfg = _admissible_p_off(base, changes)
+    nuisance = n_safe = covered = n_haz = 0
+    leads: dict[str, float | None] = {}
+    for rec, tk in zip(records, ticks, strict=True):
+        first = first_intervention(tk, cfg)
+        if not rec["hazardous"]:
+            n_safe += 1
+            nuisance += first is not None
+            continue
+        n_haz += 1
+        crit = rec["critical_s"]
+        lead = None if first is None or crit is None or first > crit else round(crit - first, 3)
+        covered += lead is not None and lead >= lead_min_s
+        if rec["collision"]:
+            leads[f"{rec['scenario']}:{rec['seed']}"] = lead
+    lo, hi = wilson(nuisance, n_safe)
+    return {"changes": changes, "nuisance": nuisance, "non_hazardous": n_safe,
+            "nuisance_rate": round(nuisance / n_safe, 4) if n_safe else None,
+            "nuisance_ci95": [round(lo, 4), round(hi, 4)],
+            "hazardous_covered": covered, "hazardous": n_haz, "collision_leads": leads}
+
+
+def _covered(row: dict[str, Any], lead_min_s: float) -> set[str]:
+    return {k for k, v in row["collision_leads"].items() if v is not None and v >= lead_min_s}
+
+
+def pick(rows: Sequence[dict[str, Any]], lead_min_s: float) -> dict[str, Any]:
+    """The admissible setting with the least nuisance (``rows[0]`` is the default)."""
+    need = _covered(rows[0], lead_min_s)
+    ok = [r for r in rows if need <= _covered(r, lead_min_s)]
+    return min(ok, key=lambda r: (r["nuisance"], -r["hazardous_covered"], len(r["changes"]),
+                                  json.dumps(r["changes"], sort_keys=True)))
+
+
+def frontier(rows: Sequence[dict[str, Any]], lead_min_s: float) -> list[dict[str, Any]]:
+    """The settings no other beats on nuisance, collisions covered and hazardous episodes
+    covered at once (ties: the fewest changes), by nuisance."""
+    best: dict[tuple[int, int, int], dict[str, Any]] = {}
+    for r in rows:
+        k = (r["nuisance"], len(_covered(r, lead_min_s)), r["hazardous_covered"])
+        if k not in best or len(r["changes"]) < len(best[k]["changes"]):
+            best[k] = r
+
+    def beaten(k: tuple[int, int, int]) -> bool:
+        return any(o != k and o[0] <= k[0] and o[1] >= k[1] and o[2] >= k[2] for o in best)
+
+    return sorted((best[k] for k in best if not beaten(k)),
+                  key=lambda r: (r["nuisance"], -r["hazardous_covered"]))
+
+
+def tune_gate(scenarios: list[str], profile: str, seeds: int, workers: int, out: Path, *,
+              seed_start: int = 100, name: str = "gate_tuning", model: str | None = None,
+              lead_min_s: float = 1.0, resume: bool = False,
+              grid: dict[str, tuple[Any, ...]] = GRID) -> dict[str, Any]:
+    """Shadow-run every scenario x seed, replay ``grid``, write ``out/NAME.json`` and
+    ``out/NAME.md``; the episodes go to ``out/NAME.jobs.jsonl`` as they finish (resumable).
+    """
+    if seed_start < 0 or seeds < 1:
+        raise InputError("--seeds/--seed-start", f"{seeds}/{seed_start}",
+                         "need seeds >= 1 and seed_start >= 0")
+    assistance = (("model", model),) if model else ()
+    cameras = model is not None  # the trained predictor reads the cameras
+    jobs = [PairedJob(s, seed, profile, SHADOW, cameras, assistance) for s in scenarios
+            for seed in range(seed_start, seed_start + seeds)]
+    journal = out / f"{name}.jobs.jsonl"
+    header = {"profile": profile, "cameras": cameras, "assistance": dict(assistance),
+              "mode": SHADOW}
+    done = open_journal(journal, header, jobs, resume)
+    todo = [j for j in jobs if job_key(j.scenario, j.seed, j.mode) not in done]
+    results: list[dict[str, Any]] = list(done.values())
+    with journal.open("a") as fh:
+        for res in run_many(todo, workers, desc="shadow", fn=run_job, done=results):
+            fh.write(json.dumps({"key": job_key(res["scenario_file"], res["seed"], SHADOW),
+                                 "result": res}) + "\n")
+            fh.flush()
+            results.append(res)
+    failures = [r for r in results if r["failed"]]
+    records = sorted((r for r in results if not r["failed"]),
+                     key=lambda r: (r["scenario_file"], r["seed"]))
+    ticks = [risks(r) for r in records]
+    rows = [score(records, ticks, ch, lead_min_s) for ch in settings(grid)]
+    chosen = pick(rows, lead_min_s)
+    result: dict[str, Any] = {
+        "profile": profile, "seeds": seeds, "seed_start": seed_start, "scenarios": scenarios,
+        "model": model, "lead_min_s": lead_min_s, "grid": {k: list(v) for k, v in grid.items()},
+        "episodes": len(records),
+        "hazardous": sum(bool(r["hazardous"]) for r in records),
+        "collisions": sum(bool(r["collision"]) for r in records),
+        "default": rows[0], "chosen": chosen,
+        "chosen_gate": dataclasses.asdict(_admissible_p_off(DEFAULT_GATE, chosen["changes"])),
+        "frontier": frontier(rows, lead_min_s),
+        "failures": [{k: f.get(k) for k in ("scenario_file", "seed", "error")}
+                     for f in failures],
+        "episodes_detail": [{k: r[k] for k in (*_EPISODE_FIELDS, "critical_s",
+                                                "default_first_intervention_s")}
+                            for r in records]}
+    out.mkdir(parents=True, exist_ok=True)
+    write_atomic(out / f"{name}.json", json.dumps(result, indent=1) + "\n")
+    write_atomic(out / f"{name}.md", table_md(result) + "\n")
+    return result
+
+
+def _changes(ch: dict[str, Any]) -> str:
+    return ", ".join(f"{k}={v}" for k, v in sorted(ch.items())) or "(default)"
+
+
+def _row(r: dict[str, Any], lead_min_s: float, label: str = "") -> str:
+    lo, hi = r["nuisance_ci95"]
+    ncoll = len(r["collision_leads"])
+    return (f"| {label}{_changes(r['changes'])} | {r['nuisance']}/{r['non_hazardous']} "
+            f"({100 * (r['nuisance_rate'] or 0):.0f}% [{100 * lo:.0f}-{100 * hi:.0f}]) | "
+            f"{len(_covered(r, lead_min_s))}/{ncoll} | "
+            f"{r['hazardous_covered']}/{r['hazardous']} |")
+
+
+def table_md(result: dict[str, Any]) -> str:
+    """The tuning run as Markdown: the default, the pick and the frontier."""
+    lm = result["lead_min_s"]
+    head = (f"Shadow replay of {result['episodes']} driver-only episodes (seeds "
+            f"{result['seed_start']}-{result['seed_start'] + result['seeds'] - 1}, profile "
+            f"{result['profile']}): {result['hazardous']} hazardous, {result['collisions']} "
+            f"collisions. Covered = first intervention at least {lm} s before the collision "
+            f"(or the smallest TTC).")
+    cols = ("| gate setting | nuisance | collisions covered | hazardous covered |\n"
+            "|---|---|---|---|")
+    lines = [head, "", cols, _row(result["default"], lm, "default: "),
+             _row(result["chosen"], lm, "**pick**: "), "",
+             "Frontier (no other setting has less nuisance and covers as much):", "", cols]
+    lines += [_row(r, lm) for r in result["frontier"]]
+    return "\n".join(lines)
