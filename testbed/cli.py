@@ -136,9 +136,9 @@ def _cmd_tune_gate(args: argparse.Namespace) -> int:
     for s in args.scenarios:
         if not Path(s).is_file():
             raise InputError(s, "", "scenario file not found")
-    if args.seeds < 1 or args.workers < 1 or args.seed_start < 0:
-        raise InputError("--seeds/--workers/--seed-start", "",
-                         "need seeds >= 1, workers >= 1, seed-start >= 0")
+    if args.seeds < 1 or args.workers < 1 or args.seed_start < 0 or args.check < 0:
+        raise InputError("--seeds/--workers/--seed-start/--check", "",
+                         "need seeds >= 1, workers >= 1, seed-start >= 0, check >= 0")
     if not (math.isfinite(args.lead_min) and args.lead_min >= 0):
         raise InputError("--lead-min", str(args.lead_min), "must be a number >= 0")
     model = None
@@ -152,7 +152,7 @@ def _cmd_tune_gate(args: argparse.Namespace) -> int:
         model = str(path)
     result = tune_gate(args.scenarios, args.profile, args.seeds, args.workers, Path(args.out),
                        seed_start=args.seed_start, name=args.name, model=model,
-                       lead_min_s=args.lead_min, resume=args.resume)
+                       lead_min_s=args.lead_min, resume=args.resume, check=args.check)
     print(table_md(result))
     return 0
 
@@ -439,6 +439,9 @@ def build_parser() -> argparse.ArgumentParser:
     tg.add_argument("--model", default=None, help="trained predictor (turns the cameras on)")
     tg.add_argument("--lead-min", type=float, default=1.0,
                     help="lead [s] of the first intervention that counts as in time")
+    tg.add_argument("--check", type=int, default=3,
+                    help="frontier settings run in closed loop on the driver-only "
+                         "collisions beside the default (0: pick by the replay alone)")
     tg.add_argument("--name", default="gate_tuning", help="output name")
     tg.add_argument("--out", required=True, help="output directory")
     tg.add_argument("--resume", action="store_true",

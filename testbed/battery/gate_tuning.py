@@ -18,10 +18,12 @@ INTERVENE, which is as far as the closed loop would follow the same path:
 The seeds of a tuning run must not be those the evaluation reports (the paired
 evaluation uses 0..19; tuning uses 100.. by default).
 
-A setting is *admissible* when every driver-only collision whose first intervention the
-default gate gives at least ``lead_min_s`` of lead still gets that much; among the
-admissible settings the pick has the least nuisance, then the most hazardous episodes
-covered, then the fewest changes from the default.
+A setting is *admissible* when no driver-only collision gets less lead from it than
+from the default gate, except down to ``lead_min_s`` where the default gave more: the
+lead of each is at least ``min(default lead, lead_min_s)`` (no intervention: no lead).
+Among the admissible settings the pick has the least nuisance, then the most hazardous
+episodes covered (first intervention at least ``lead_min_s`` before the critical
+moment), then the fewest changes from the default.
 """
 
 from __future__ import annotations
@@ -30,7 +32,9 @@ import dataclasses
 import itertools
 import json
 import math
+import multiprocessing as mp
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -162,14 +166,49 @@ def score(records: Sequence[dict[str, Any]], ticks: Sequence[Sequence[Risk]],
             "hazardous_covered": covered, "hazardous": n_haz, "collision_leads": leads}
 
 
+_SHARED: tuple[list[dict[str, Any]], list[list[Risk]], float] | None = None
+
+
+def _score_one(changes: dict[str, Any]) -> dict[str, Any]:
+    assert _SHARED is not None
+    records, ticks, lead_min_s = _SHARED
+    return score(records, ticks, changes, lead_min_s)
+
+
+def score_all(records: list[dict[str, Any]], changes: list[dict[str, Any]],
+              lead_min_s: float, workers: int = 1) -> list[dict[str, Any]]:
+    """``score`` of every setting in ``changes`` (in that order), on ``workers``
+    processes."""
+    global _SHARED
+    _SHARED = (records, [risks(r) for r in records], lead_min_s)
+    try:
+        if workers <= 1 or len(changes) < 2 or "fork" not in mp.get_all_start_methods():
+            return [_score_one(ch) for ch in changes]
+        with mp.get_context("fork").Pool(workers) as pool:
+            return pool.map(_score_one, changes, chunksize=max(1, len(changes) // (8 * workers)))
+    finally:
+        _SHARED = None
+
+
 def _covered(row: dict[str, Any], lead_min_s: float) -> set[str]:
     return {k for k, v in row["collision_leads"].items() if v is not None and v >= lead_min_s}
 
 
+def admissible(row: dict[str, Any], default: dict[str, Any], lead_min_s: float) -> bool:
+    """Whether ``row`` gives every driver-only collision at least ``min(default's lead,
+    lead_min_s)`` of lead (see the module's docstring)."""
+    for key, base in default["collision_leads"].items():
+        if base is None:
+            continue
+        lead = row["collision_leads"].get(key)
+        if lead is None or lead < min(base, lead_min_s):
+            return False
+    return True
+
+
 def pick(rows: Sequence[dict[str, Any]], lead_min_s: float) -> dict[str, Any]:
     """The admissible setting with the least nuisance (``rows[0]`` is the default)."""
-    need = _covered(rows[0], lead_min_s)
-    ok = [r for r in rows if need <= _covered(r, lead_min_s)]
+    ok = [r for r in rows if admissible(r, rows[0], lead_min_s)]
     return min(ok, key=lambda r: (r["nuisance"], -r["hazardous_covered"], len(r["changes"]),
                                   json.dumps(r["changes"], sort_keys=True)))
 
@@ -192,10 +231,14 @@ def frontier(rows: Sequence[dict[str, Any]], lead_min_s: float) -> list[dict[str
 
 def tune_gate(scenarios: list[str], profile: str, seeds: int, workers: int, out: Path, *,
               seed_start: int = 100, name: str = "gate_tuning", model: str | None = None,
-              lead_min_s: float = 1.0, resume: bool = False,
+              lead_min_s: float = 1.0, resume: bool = False, check: int = 0,
               grid: dict[str, tuple[Any, ...]] = GRID) -> dict[str, Any]:
     """Shadow-run every scenario x seed, replay ``grid``, write ``out/NAME.json`` and
     ``out/NAME.md``; the episodes go to ``out/NAME.jobs.jsonl`` as they finish (resumable).
+
+    ``check`` > 0: run the closed loop on the driver-only collisions for the default and
+    the ``check`` best frontier settings with less nuisance (``candidates``), and pick by
+    ``pick_checked``; 0: pick by the replay alone (``pick``).
     """
     if seed_start < 0 or seeds < 1:
         raise InputError("--seeds/--seed-start", f"{seeds}/{seed_start}",
@@ -207,7 +250,8 @@ def tune_gate(scenarios: list[str], profile: str, seeds: int, workers: int, out:
     journal = out / f"{name}.jobs.jsonl"
     header = {"profile": profile, "cameras": cameras, "assistance": dict(assistance),
               "mode": SHADOW}
-    done = open_journal(journal, header, jobs, resume)
+    done = open_journal(journal, header, {job_key(j.scenario, j.seed, j.mode) for j in jobs},
+                        resume)
     todo = [j for j in jobs if job_key(j.scenario, j.seed, j.mode) not in done]
     results: list[dict[str, Any]] = list(done.values())
     with journal.open("a") as fh:
@@ -219,9 +263,16 @@ def tune_gate(scenarios: list[str], profile: str, seeds: int, workers: int, out:
     failures = [r for r in results if r["failed"]]
     records = sorted((r for r in results if not r["failed"]),
                      key=lambda r: (r["scenario_file"], r["seed"]))
-    ticks = [risks(r) for r in records]
-    rows = [score(records, ticks, ch, lead_min_s) for ch in settings(grid)]
-    chosen = pick(rows, lead_min_s)
+    rows = score_all(records, settings(grid), lead_min_s, workers)
+    front = frontier(rows, lead_min_s)
+    checked: list[dict[str, Any]] = []
+    if check > 0:
+        cands = [rows[0], *candidates(front, rows[0], check, lead_min_s)]
+        checked = closed_loop_check(records, cands, profile, cameras, assistance, workers,
+                                    out / f"{name}.check.jsonl", resume)
+        chosen = pick_checked(checked)
+    else:
+        chosen = pick(rows, lead_min_s)
     result: dict[str, Any] = {
         "profile": profile, "seeds": seeds, "seed_start": seed_start, "scenarios": scenarios,
         "model": model, "lead_min_s": lead_min_s, "grid": {k: list(v) for k, v in grid.items()},
@@ -230,7 +281,7 @@ def tune_gate(scenarios: list[str], profile: str, seeds: int, workers: int, out:
         "collisions": sum(bool(r["collision"]) for r in records),
         "default": rows[0], "chosen": chosen,
         "chosen_gate": dataclasses.asdict(_admissible_p_off(DEFAULT_GATE, chosen["changes"])),
-        "frontier": frontier(rows, lead_min_s),
+        "frontier": front, "checked": checked,
         "failures": [{k: f.get(k) for k in ("scenario_file", "seed", "error")}
                      for f in failures],
         "episodes_detail": [{k: r[k] for k in (*_EPISODE_FIELDS, "critical_s",
@@ -242,17 +293,89 @@ def tune_gate(scenarios: list[str], profile: str, seeds: int, workers: int, out:
     return result
 
 
+def candidates(front: Sequence[dict[str, Any]], default: dict[str, Any], k: int,
+               lead_min_s: float) -> list[dict[str, Any]]:
+    """The ``k`` frontier settings with less nuisance than the default that cover the most
+    collisions, then the most hazardous episodes, then have the least nuisance."""
+    lm = lead_min_s
+    better = [r for r in front if r["nuisance"] < default["nuisance"] and r["changes"]]
+    return sorted(better, key=lambda r: (-len(_covered(r, lm)), -r["hazardous_covered"],
+                                         r["nuisance"]))[:k]
+
+
+@dataclass(frozen=True, slots=True)
+class CheckJob:
+    """One assisted episode of the closed-loop check: candidate ``index``'s gate."""
+
+    index: int
+    job: PairedJob
+
+    @property
+    def key(self) -> str:
+        return job_key(self.job.scenario, self.job.seed, f"assisted#{self.index}")
+
+
+def run_check(c: CheckJob) -> dict[str, object]:
+    """One check episode in a worker process (``run_job``, tagged with its candidate)."""
+    return {**run_job(c.job), "check": c.index}
+
+
+def closed_loop_check(records: Sequence[dict[str, Any]], cands: Sequence[dict[str, Any]],
+                      profile: str, cameras: bool, assistance: tuple[tuple[str, Any], ...],
+                      workers: int, journal: Path, resume: bool) -> list[dict[str, Any]]:
+    """Each candidate's gate in closed loop (assisted) on every driver-only collision of
+    ``records``: collisions prevented, and per episode the outcome (journalled in
+    ``journal``, resumable)."""
+    colls = [r for r in records if r["collision"]]
+    jobs = [CheckJob(i, PairedJob(r["scenario_file"], int(r["seed"]), profile, "assisted",
+                                  cameras, tuple(sorted({**dict(assistance),
+                                                         **c["changes"]}.items()))))
+            for i, c in enumerate(cands) for r in colls]
+    header = {"profile": profile, "cameras": cameras, "assistance": dict(assistance),
+              "candidates": [c["changes"] for c in cands]}
+    done = open_journal(journal, header, {j.key for j in jobs}, resume)
+    todo = [j for j in jobs if j.key not in done]
+    results = list(done.values())
+    with journal.open("a") as fh:
+        for res in run_many(todo, workers, desc="check", fn=run_check, done=results):
+            key = job_key(res["scenario_file"], res["seed"], f"assisted#{res['check']}")
+            fh.write(json.dumps({"key": key, "result": res}) + "\n")
+            fh.flush()
+            results.append(res)
+    out = []
+    for i, c in enumerate(cands):
+        mine = sorted((r for r in results if r["check"] == i and not r["failed"]),
+                      key=lambda r: (r["scenario_file"], r["seed"]))
+        out.append({**c, "checked_collisions": len(mine),
+                    "check_failed": sum(1 for r in results if r["check"] == i and r["failed"]),
+                    "prevented": sum(1 for r in mine if not r["collision"]),
+                    "check_episodes": {f"{r['scenario']}:{r['seed']}": r["outcome"]
+                                       for r in mine}})
+    return out
+
+
+def pick_checked(checked: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """The least nuisance among the checked settings (``checked[0]`` is the default) that
+    prevent at least as many collisions as the default in closed loop, with none failed."""
+    need = checked[0]["prevented"]
+    ok = [c for c in checked if c["prevented"] >= need and not c["check_failed"]]
+    return min(ok or [checked[0]], key=lambda c: (c["nuisance"], -c["prevented"],
+                                                  len(c["changes"])))
+
+
 def _changes(ch: dict[str, Any]) -> str:
     return ", ".join(f"{k}={v}" for k, v in sorted(ch.items())) or "(default)"
 
 
-def _row(r: dict[str, Any], lead_min_s: float, label: str = "") -> str:
+def _row(r: dict[str, Any], default: dict[str, Any], lead_min_s: float,
+         label: str = "") -> str:
     lo, hi = r["nuisance_ci95"]
     ncoll = len(r["collision_leads"])
     return (f"| {label}{_changes(r['changes'])} | {r['nuisance']}/{r['non_hazardous']} "
             f"({100 * (r['nuisance_rate'] or 0):.0f}% [{100 * lo:.0f}-{100 * hi:.0f}]) | "
             f"{len(_covered(r, lead_min_s))}/{ncoll} | "
-            f"{r['hazardous_covered']}/{r['hazardous']} |")
+            f"{r['hazardous_covered']}/{r['hazardous']} | "
+            f"{'yes' if admissible(r, default, lead_min_s) else 'no'} |")
 
 
 def table_md(result: dict[str, Any]) -> str:
@@ -262,11 +385,21 @@ def table_md(result: dict[str, Any]) -> str:
             f"{result['seed_start']}-{result['seed_start'] + result['seeds'] - 1}, profile "
             f"{result['profile']}): {result['hazardous']} hazardous, {result['collisions']} "
             f"collisions. Covered = first intervention at least {lm} s before the collision "
-            f"(or the smallest TTC).")
-    cols = ("| gate setting | nuisance | collisions covered | hazardous covered |\n"
-            "|---|---|---|---|")
-    lines = [head, "", cols, _row(result["default"], lm, "default: "),
-             _row(result["chosen"], lm, "**pick**: "), "",
+            f"(or the smallest TTC). Admissible = no collision gets less lead than from the "
+            f"default, except down to {lm} s.")
+    cols = ("| gate setting | nuisance | collisions covered | hazardous covered | "
+            "admissible |\n|---|---|---|---|---|")
+    d = result["default"]
+    lines = [head, "", cols, _row(d, d, lm, "default: "), _row(result["chosen"], d, lm,
+                                                               "**pick**: "), "",
              "Frontier (no other setting has less nuisance and covers as much):", "", cols]
-    lines += [_row(r, lm) for r in result["frontier"]]
+    lines += [_row(r, d, lm) for r in result["frontier"]]
+    if result.get("checked"):
+        lines += ["", f"Closed loop on the {result['collisions']} driver-only collisions "
+                  "(assisted, same seeds):", "",
+                  "| gate setting | nuisance (replay) | collisions prevented |", "|---|---|---|"]
+        for c in result["checked"]:
+            failed = f" ({c['check_failed']} failed)" if c["check_failed"] else ""
+            lines.append(f"| {_changes(c['changes'])} | {c['nuisance']}/{c['non_hazardous']} "
+                         f"| {c['prevented']}/{c['checked_collisions']}{failed} |")
     return "\n".join(lines)

@@ -129,8 +129,8 @@ def job_key(scenario: object, seed: object, mode: object) -> str:
     return json.dumps([scenario, seed, mode])
 
 
-def open_journal(path: Path, header: dict[str, Any], jobs: list[PairedJob], resume: bool
-             ) -> dict[str, dict[str, Any]]:
+def open_journal(path: Path, header: dict[str, Any], wanted: set[str], resume: bool
+                 ) -> dict[str, dict[str, Any]]:
     """The episodes already finished in ``path`` (job key -> result), for a resume; starts
     the journal (its header line) otherwise.
 
@@ -153,7 +153,6 @@ def open_journal(path: Path, header: dict[str, Any], jobs: list[PairedJob], resu
     if first != header:
         raise InputError("--resume", str(path), f"written with other settings ({first}); "
                          f"this run has {header}")
-    wanted = {job_key(j.scenario, j.seed, j.mode) for j in jobs}
     done: dict[str, dict[str, Any]] = {}
     for line in lines[1:]:
         try:
@@ -185,7 +184,8 @@ def paired_eval(scenarios: list[str], profile: str, seeds: int, workers: int, ou
     journal = out / f"{name}.jobs.jsonl"
     header = {"profile": profile, "cameras": cameras,
               "assistance": json.loads(json.dumps(dict(extra)))}
-    done = open_journal(journal, header, jobs, resume)
+    done = open_journal(journal, header, {job_key(j.scenario, j.seed, j.mode) for j in jobs},
+                        resume)
     todo = [j for j in jobs if job_key(j.scenario, j.seed, j.mode) not in done]
     results: list[dict[str, Any]] = list(done.values())
     with journal.open("a") as fh:
