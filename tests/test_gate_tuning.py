@@ -54,7 +54,8 @@ def test_shadow_episode_is_the_driver_only_episode(
     for k in ("outcome", "collision", "hazardous", "min_ttc_s", "duration_s"):
         assert shadow[k] == alone[k], k
     trace = shadow["trace"]
-    assert isinstance(trace, dict) and set(trace) == set(tuning.TRACE_FIELDS)
+    assert isinstance(trace, dict)
+    assert set(trace) == set(tuning.TRACE_FIELDS)
     assert len(trace["time_s"]) > 100
 
 
@@ -90,6 +91,22 @@ def test_pick_keeps_every_collision_the_default_covers() -> None:
     assert [r["changes"] for r in front] == [{"p_on": 1.0}, {"p_on": 0.95}]
 
 
+def test_pick_checked_meets_both_targets_with_the_most_collisions_prevented() -> None:
+    def row(changes: dict[str, object], nuisance: int, prevented: int, failed: int = 0
+            ) -> dict[str, object]:
+        return {"changes": changes, "nuisance": nuisance, "nuisance_rate": nuisance / 50,
+                "prevented": prevented, "checked_collisions": 10, "check_failed": failed}
+
+    checked = [row({}, 10, 9),  # 20 % nuisance: misses its target
+               row({"p_on": 1.0}, 2, 7),  # 70 % prevented: misses
+               row({"onset_ticks": 2}, 4, 8), row({"p_within_ttc_s": 1.5}, 3, 8),
+               row({"ttc_on_s": 0.5}, 3, 9, failed=1),  # a failed episode: out
+               row({"p_on": 0.8}, 6, 9)]  # 12 %: misses
+    pick = tuning.pick_checked(checked, 0.8, 0.1)
+    assert pick["changes"] == {"p_within_ttc_s": 1.5}  # 8 prevented, then least nuisance
+    assert tuning.pick_checked(checked[:2], 0.8, 0.1)["changes"] == {}  # none: the default
+
+
 def test_settings_start_with_the_default_and_omit_its_own_values() -> None:
     grid = {"p_on": (0.9, 1.0), "onset_ticks": (1, 2)}
     assert tuning.settings(grid) == [{}, {"onset_ticks": 2}, {"p_on": 1.0},
@@ -102,8 +119,11 @@ def test_tune_gate_writes_tables_and_resumes(tmp_path: Path,
     out = tmp_path / "out"
     grid = {"onset_ticks": (1, 3), "p_on": (0.9, 1.0)}
     res = tuning.tune_gate([scenario], "distracted", 2, 1, out, seed_start=5, name="t",
-                           grid=grid)
-    assert res["episodes"] == 2 and res["default"]["changes"] == {}
+                           grid=grid, check=1)
+    assert res["checked"][0]["changes"] == {}  # the default is always checked
+    assert all(c["checked_collisions"] == res["collisions"] for c in res["checked"])
+    assert res["episodes"] == 2
+    assert res["default"]["changes"] == {}
     saved = json.loads((out / "t.json").read_text())
     assert saved["chosen"] == res["chosen"]
     assert [e["seed"] for e in saved["episodes_detail"]] == [5, 6]
@@ -119,8 +139,9 @@ def test_tune_gate_writes_tables_and_resumes(tmp_path: Path,
     # Killed after one episode: --resume runs the other one only and gives the same result.
     journal.write_text("\n".join(lines[:2]) + "\n")
     again = tuning.tune_gate([scenario], "distracted", 2, 1, out, seed_start=5, name="t",
-                             grid=grid, resume=True)
-    assert again["chosen"] == res["chosen"] and again["frontier"] == res["frontier"]
+                             grid=grid, resume=True, check=1)
+    assert again["chosen"] == res["chosen"]
+    assert again["frontier"] == res["frontier"]
     assert "shadow: 2/2 episodes" in capsys.readouterr().err
 
 

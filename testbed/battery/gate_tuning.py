@@ -13,14 +13,22 @@ INTERVENE, which is as far as the closed loop would follow the same path:
   without one has none in closed loop either, and one with an onset has it at that tick;
 - on hazardous episodes the replay gives the first intervention's lead over the critical
   moment (the collision, or the tick of the smallest time-to-collision); whether the
-  correction then avoids the collision needs the closed loop (``testbed paired-eval``).
+  correction then avoids the collision needs the closed loop.
 
 The seeds of a tuning run must not be those the evaluation reports (the paired
 evaluation uses 0..19; tuning uses 100.. by default).
 
-A setting is *admissible* when no driver-only collision gets less lead from it than
-from the default gate, except down to ``lead_min_s`` where the default gave more: the
-lead of each is at least ``min(default lead, lead_min_s)`` (no intervention: no lead).
+The pick (``--check K``, the default): the replay's frontier (no setting has less
+nuisance while covering as many collisions and hazardous episodes) gives up to K
+settings whose nuisance meets the target; each, and the default, then runs in closed
+loop on every driver-only collision of the validation seeds. The pick meets both targets
+there (collisions prevented, nuisance), with the most collisions prevented, then the
+least nuisance; when none does, the default stays.
+
+Without the closed loop (``--check 0``), a setting is *admissible* when no driver-only
+collision gets less lead from it than from the default gate, except down to
+``lead_min_s`` where the default gave more: the lead of each is at least
+``min(default lead, lead_min_s)`` (no intervention: no lead).
 Among the admissible settings the pick has the least nuisance, then the most hazardous
 episodes covered (first intervention at least ``lead_min_s`` before the critical
 moment), then the fewest changes from the default.
@@ -232,13 +240,14 @@ def frontier(rows: Sequence[dict[str, Any]], lead_min_s: float) -> list[dict[str
 def tune_gate(scenarios: list[str], profile: str, seeds: int, workers: int, out: Path, *,
               seed_start: int = 100, name: str = "gate_tuning", model: str | None = None,
               lead_min_s: float = 1.0, resume: bool = False, check: int = 0,
+              prevented_target: float = 0.8, nuisance_target: float = 0.1,
               grid: dict[str, tuple[Any, ...]] = GRID) -> dict[str, Any]:
     """Shadow-run every scenario x seed, replay ``grid``, write ``out/NAME.json`` and
     ``out/NAME.md``; the episodes go to ``out/NAME.jobs.jsonl`` as they finish (resumable).
 
     ``check`` > 0: run the closed loop on the driver-only collisions for the default and
-    the ``check`` best frontier settings with less nuisance (``candidates``), and pick by
-    ``pick_checked``; 0: pick by the replay alone (``pick``).
+    the ``check`` best frontier settings within ``nuisance_target`` (``candidates``), and
+    pick by ``pick_checked`` against both targets; 0: pick by the replay alone (``pick``).
     """
     if seed_start < 0 or seeds < 1:
         raise InputError("--seeds/--seed-start", f"{seeds}/{seed_start}",
@@ -267,15 +276,16 @@ def tune_gate(scenarios: list[str], profile: str, seeds: int, workers: int, out:
     front = frontier(rows, lead_min_s)
     checked: list[dict[str, Any]] = []
     if check > 0:
-        cands = [rows[0], *candidates(front, rows[0], check, lead_min_s)]
+        cands = [rows[0], *candidates(front, check, lead_min_s, nuisance_target)]
         checked = closed_loop_check(records, cands, profile, cameras, assistance, workers,
                                     out / f"{name}.check.jsonl", resume)
-        chosen = pick_checked(checked)
+        chosen = pick_checked(checked, prevented_target, nuisance_target)
     else:
         chosen = pick(rows, lead_min_s)
     result: dict[str, Any] = {
         "profile": profile, "seeds": seeds, "seed_start": seed_start, "scenarios": scenarios,
-        "model": model, "lead_min_s": lead_min_s, "grid": {k: list(v) for k, v in grid.items()},
+        "model": model, "lead_min_s": lead_min_s, "prevented_target": prevented_target,
+        "nuisance_target": nuisance_target, "grid": {k: list(v) for k, v in grid.items()},
         "episodes": len(records),
         "hazardous": sum(bool(r["hazardous"]) for r in records),
         "collisions": sum(bool(r["collision"]) for r in records),
@@ -293,73 +303,92 @@ def tune_gate(scenarios: list[str], profile: str, seeds: int, workers: int, out:
     return result
 
 
-def candidates(front: Sequence[dict[str, Any]], default: dict[str, Any], k: int,
-               lead_min_s: float) -> list[dict[str, Any]]:
-    """The ``k`` frontier settings with less nuisance than the default that cover the most
-    collisions, then the most hazardous episodes, then have the least nuisance."""
-    lm = lead_min_s
-    better = [r for r in front if r["nuisance"] < default["nuisance"] and r["changes"]]
-    return sorted(better, key=lambda r: (-len(_covered(r, lm)), -r["hazardous_covered"],
-                                         r["nuisance"]))[:k]
+def candidates(front: Sequence[dict[str, Any]], k: int, lead_min_s: float,
+               nuisance_target: float) -> list[dict[str, Any]]:
+    """The ``k`` frontier settings (not the default) whose replayed nuisance meets
+    ``nuisance_target`` that cover the most collisions, then the most hazardous
+    episodes, then have the least nuisance."""
+    ok = [r for r in front if r["changes"] and r["nuisance_rate"] is not None
+          and r["nuisance_rate"] <= nuisance_target]
+    return sorted(ok, key=lambda r: (-len(_covered(r, lead_min_s)), -r["hazardous_covered"],
+                                     r["nuisance"]))[:k]
+
+
+def _check_mode(changes: dict[str, Any]) -> str:
+    """The journal's mode of a check episode: assisted with these gate changes."""
+    return "assisted " + json.dumps(changes, sort_keys=True)
 
 
 @dataclass(frozen=True, slots=True)
 class CheckJob:
-    """One assisted episode of the closed-loop check: candidate ``index``'s gate."""
+    """One assisted episode of the closed-loop check, with a candidate's gate changes."""
 
-    index: int
+    changes: tuple[tuple[str, Any], ...]
     job: PairedJob
 
     @property
     def key(self) -> str:
-        return job_key(self.job.scenario, self.job.seed, f"assisted#{self.index}")
+        return job_key(self.job.scenario, self.job.seed, _check_mode(dict(self.changes)))
 
 
 def run_check(c: CheckJob) -> dict[str, object]:
-    """One check episode in a worker process (``run_job``, tagged with its candidate)."""
-    return {**run_job(c.job), "check": c.index}
+    """One check episode in a worker process (``run_job``, tagged with its changes)."""
+    return {**run_job(c.job), "check": _check_mode(dict(c.changes))}
 
 
 def closed_loop_check(records: Sequence[dict[str, Any]], cands: Sequence[dict[str, Any]],
                       profile: str, cameras: bool, assistance: tuple[tuple[str, Any], ...],
                       workers: int, journal: Path, resume: bool) -> list[dict[str, Any]]:
     """Each candidate's gate in closed loop (assisted) on every driver-only collision of
-    ``records``: collisions prevented, and per episode the outcome (journalled in
-    ``journal``, resumable)."""
+    ``records``: collisions prevented, and per episode the outcome. Episodes go to
+    ``journal`` as they finish, keyed by their gate changes: a later check (a resume, or
+    other candidates) runs only the episodes it does not find there."""
     colls = [r for r in records if r["collision"]]
-    jobs = [CheckJob(i, PairedJob(r["scenario_file"], int(r["seed"]), profile, "assisted",
-                                  cameras, tuple(sorted({**dict(assistance),
-                                                         **c["changes"]}.items()))))
-            for i, c in enumerate(cands) for r in colls]
-    header = {"profile": profile, "cameras": cameras, "assistance": dict(assistance),
-              "candidates": [c["changes"] for c in cands]}
-    done = open_journal(journal, header, {j.key for j in jobs}, resume)
+    jobs = [CheckJob(tuple(sorted(c["changes"].items())),
+                     PairedJob(r["scenario_file"], int(r["seed"]), profile, "assisted",
+                               cameras, tuple(sorted({**dict(assistance),
+                                                      **c["changes"]}.items()))))
+            for c in cands for r in colls]
+    header = {"profile": profile, "cameras": cameras, "assistance": dict(assistance)}
+    wanted = {j.key for j in jobs}
+    done = open_journal(journal, header, wanted, resume or journal.exists())
     todo = [j for j in jobs if j.key not in done]
     results = list(done.values())
     with journal.open("a") as fh:
         for res in run_many(todo, workers, desc="check", fn=run_check, done=results):
-            key = job_key(res["scenario_file"], res["seed"], f"assisted#{res['check']}")
+            key = job_key(res["scenario_file"], res["seed"], res["check"])
             fh.write(json.dumps({"key": key, "result": res}) + "\n")
             fh.flush()
             results.append(res)
     out = []
-    for i, c in enumerate(cands):
-        mine = sorted((r for r in results if r["check"] == i and not r["failed"]),
+    for c in cands:
+        mode = _check_mode(c["changes"])
+        mine = sorted((r for r in results if r["check"] == mode),
                       key=lambda r: (r["scenario_file"], r["seed"]))
-        out.append({**c, "checked_collisions": len(mine),
-                    "check_failed": sum(1 for r in results if r["check"] == i and r["failed"]),
-                    "prevented": sum(1 for r in mine if not r["collision"]),
+        ok = [r for r in mine if not r["failed"]]
+        out.append({**c, "checked_collisions": len(ok),
+                    "check_failed": len(mine) - len(ok),
+                    "prevented": sum(1 for r in ok if not r["collision"]),
                     "check_episodes": {f"{r['scenario']}:{r['seed']}": r["outcome"]
-                                       for r in mine}})
+                                       for r in ok}})
     return out
 
 
-def pick_checked(checked: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """The least nuisance among the checked settings (``checked[0]`` is the default) that
-    prevent at least as many collisions as the default in closed loop, with none failed."""
-    need = checked[0]["prevented"]
-    ok = [c for c in checked if c["prevented"] >= need and not c["check_failed"]]
-    return min(ok or [checked[0]], key=lambda c: (c["nuisance"], -c["prevented"],
+def pick_checked(checked: Sequence[dict[str, Any]], prevented_target: float,
+                 nuisance_target: float) -> dict[str, Any]:
+    """Among the checked settings (``checked[0]`` is the default) that meet both targets
+    on the validation seeds (collisions prevented in closed loop at least
+    ``prevented_target``, none failed; replayed nuisance at most ``nuisance_target``):
+    the most collisions prevented, then the least nuisance, then the fewest changes. None
+    does: the default."""
+    def meets(c: dict[str, Any]) -> bool:
+        n = c["checked_collisions"]
+        return (not c["check_failed"] and c["nuisance_rate"] is not None
+                and c["nuisance_rate"] <= nuisance_target
+                and (n == 0 or c["prevented"] / n >= prevented_target))
+
+    ok = [c for c in checked if meets(c)]
+    return min(ok or [checked[0]], key=lambda c: (-c["prevented"], c["nuisance"],
                                                   len(c["changes"])))
 
 
