@@ -80,6 +80,19 @@ def test_gate_settings_keep_release_on_the_safe_side() -> None:
     assert cfg.gate.ttc_off_s > cfg.gate.ttc_on_s == 3.0
     assert cfg.mpc.deadline_s is None  # deterministic by default
     assert copilot_config(AssistanceConfig(mpc_deadline_s=0.05), 0.1).mpc.deadline_s == 0.05
+    gate = copilot_config(AssistanceConfig(p_within_ttc_s=1.5, onset_ticks=2), 0.1).gate
+    assert (gate.p_within_ttc_s, gate.onset_ticks) == (1.5, 2)
+    # The trained predictor has its own gate; the scenario's thresholds override it too.
+    from testbed.control.gate import DEFAULT_GATE, MODEL_GATE
+
+    assert MODEL_GATE != DEFAULT_GATE
+    assert copilot_config(AssistanceConfig(), 0.1, trained=True).gate == MODEL_GATE
+    assert copilot_config(AssistanceConfig(), 0.1).gate == DEFAULT_GATE
+    assert copilot_config(AssistanceConfig(p_within_ttc_s=1.5), 0.1,
+                          trained=True).gate.p_within_ttc_s == 1.5
+    for bad in ({"p_within_ttc_s": 0.0}, {"onset_ticks": 0}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            AssistanceConfig(**bad)  # type: ignore[arg-type]
 
 
 @pytest.fixture(scope="module")

@@ -62,3 +62,12 @@ def test_journal_and_resume(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     # Other settings than the journal's: refused by name.
     with pytest.raises(InputError, match="other settings"):
         paired.paired_eval([scenario], "distracted", 2, 1, out, cameras=True, resume=True)
+
+
+def test_seed_start_and_gate_overrides_reach_the_episodes(tmp_path: Path) -> None:
+    scenario = _short(tmp_path)
+    res = paired.paired_eval([scenario], "distracted", 1, 1, tmp_path / "out", seed_start=7,
+                             assistance={"p_within_ttc_s": 1.5, "onset_ticks": 2})
+    assert [p["seed"] for p in res["pairs"]] == [7]  # type: ignore[index]
+    assert res["seed_start"] == 7
+    assert res["assistance"] == {"onset_ticks": 2, "p_within_ttc_s": 1.5}

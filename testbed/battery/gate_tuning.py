@@ -49,7 +49,7 @@ from typing import Any
 from testbed.battery.calibrate import wilson
 from testbed.battery.paired import SHADOW, PairedJob, job_key, open_journal, run_job
 from testbed.battery.pool import run_many
-from testbed.control.gate import DEFAULT_GATE, Gate, GateConfig
+from testbed.control.gate import DEFAULT_GATE, MODEL_GATE, Gate, GateConfig
 from testbed.datatypes import Decision, GateAction, Risk
 from testbed.errors import InputError
 from testbed.fileio import write_atomic
@@ -174,21 +174,22 @@ def score(records: Sequence[dict[str, Any]], ticks: Sequence[Sequence[Risk]],
             "hazardous_covered": covered, "hazardous": n_haz, "collision_leads": leads}
 
 
-_SHARED: tuple[list[dict[str, Any]], list[list[Risk]], float] | None = None
+_SHARED: tuple[list[dict[str, Any]], list[list[Risk]], float, GateConfig] | None = None
 
 
 def _score_one(changes: dict[str, Any]) -> dict[str, Any]:
     assert _SHARED is not None
-    records, ticks, lead_min_s = _SHARED
-    return score(records, ticks, changes, lead_min_s)
+    records, ticks, lead_min_s, base = _SHARED
+    return score(records, ticks, changes, lead_min_s, base)
 
 
 def score_all(records: list[dict[str, Any]], changes: list[dict[str, Any]],
-              lead_min_s: float, workers: int = 1) -> list[dict[str, Any]]:
-    """``score`` of every setting in ``changes`` (in that order), on ``workers``
-    processes."""
+              lead_min_s: float, workers: int = 1, base: GateConfig = DEFAULT_GATE
+              ) -> list[dict[str, Any]]:
+    """``score`` of every setting in ``changes`` (changes to ``base``, in that order), on
+    ``workers`` processes."""
     global _SHARED
-    _SHARED = (records, [risks(r) for r in records], lead_min_s)
+    _SHARED = (records, [risks(r) for r in records], lead_min_s, base)
     try:
         if workers <= 1 or len(changes) < 2 or "fork" not in mp.get_all_start_methods():
             return [_score_one(ch) for ch in changes]
@@ -272,13 +273,16 @@ def tune_gate(scenarios: list[str], profile: str, seeds: int, workers: int, out:
     failures = [r for r in results if r["failed"]]
     records = sorted((r for r in results if not r["failed"]),
                      key=lambda r: (r["scenario_file"], r["seed"]))
-    rows = score_all(records, settings(grid), lead_min_s, workers)
+    # The gate the co-pilot would use is the base: the trained predictor's, or the
+    # stand-in's (``testbed.loop.assist.copilot_config``).
+    base = MODEL_GATE if model else DEFAULT_GATE
+    rows = score_all(records, settings(grid, base), lead_min_s, workers, base)
     front = frontier(rows, lead_min_s)
     checked: list[dict[str, Any]] = []
     if check > 0:
         cands = [rows[0], *candidates(front, check, lead_min_s, nuisance_target)]
         checked = closed_loop_check(records, cands, profile, cameras, assistance, workers,
-                                    out / f"{name}.check.jsonl", resume)
+                                    out / f"{name}.check.jsonl", resume, base)
         chosen = pick_checked(checked, prevented_target, nuisance_target)
     else:
         chosen = pick(rows, lead_min_s)
@@ -290,7 +294,8 @@ def tune_gate(scenarios: list[str], profile: str, seeds: int, workers: int, out:
         "hazardous": sum(bool(r["hazardous"]) for r in records),
         "collisions": sum(bool(r["collision"]) for r in records),
         "default": rows[0], "chosen": chosen,
-        "chosen_gate": dataclasses.asdict(_admissible_p_off(DEFAULT_GATE, chosen["changes"])),
+        "base_gate": dataclasses.asdict(base),
+        "chosen_gate": dataclasses.asdict(_admissible_p_off(base, chosen["changes"])),
         "frontier": front, "checked": checked,
         "failures": [{k: f.get(k) for k in ("scenario_file", "seed", "error")}
                      for f in failures],
@@ -338,7 +343,8 @@ def run_check(c: CheckJob) -> dict[str, object]:
 
 def closed_loop_check(records: Sequence[dict[str, Any]], cands: Sequence[dict[str, Any]],
                       profile: str, cameras: bool, assistance: tuple[tuple[str, Any], ...],
-                      workers: int, journal: Path, resume: bool) -> list[dict[str, Any]]:
+                      workers: int, journal: Path, resume: bool,
+                      base: GateConfig = DEFAULT_GATE) -> list[dict[str, Any]]:
     """Each candidate's gate in closed loop (assisted) on every driver-only collision of
     ``records``: collisions prevented, and per episode the outcome. Episodes go to
     ``journal`` as they finish, keyed by their gate changes: a later check (a resume, or
@@ -349,7 +355,8 @@ def closed_loop_check(records: Sequence[dict[str, Any]], cands: Sequence[dict[st
                                cameras, tuple(sorted({**dict(assistance),
                                                       **c["changes"]}.items()))))
             for c in cands for r in colls]
-    header = {"profile": profile, "cameras": cameras, "assistance": dict(assistance)}
+    header = {"profile": profile, "cameras": cameras, "assistance": dict(assistance),
+              "base_gate": dataclasses.asdict(base)}  # the changes are to this gate
     wanted = {j.key for j in jobs}
     done = open_journal(journal, header, wanted, resume or journal.exists())
     todo = [j for j in jobs if j.key not in done]

@@ -13,6 +13,7 @@ to a correction is safer than dropping it mid-manoeuvre).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -70,7 +71,19 @@ class GateConfig:
                              "be >= 1")
 
 
+#: The gate of the odometry (CTRV) stand-in predictor (``results/assisted/tuning/README.md``).
 DEFAULT_GATE = GateConfig()
+
+#: The gate of the trained predictor (``assistance.model``): the probability counts only
+#: for a conflict at most 1 s ahead, which equals ``ttc_on_s``, so the onset is a conflict
+#: predicted (by the model's path and the held input, or at constant velocity) at most
+#: 1 s ahead, whatever its probability. ``testbed tune-gate`` chose it with the shipped
+#: model on validation seeds 100-119 (``results/assisted/tuning/gate_val100.md``): nuisance
+#: 17 % -> 2 % in replay, 16 of 18 collisions prevented in closed loop against 17 of 18
+#: with 2 s. The cost: 1 s is too late for braking alone to clear a car that does not
+#: react in a left turn at 8 m/s across one at 10 m/s (tests/control_cases.py); SUMO's
+#: traffic reacts to the ego, and the closed-loop figures count on that.
+MODEL_GATE = dataclasses.replace(DEFAULT_GATE, p_within_ttc_s=1.0)
 
 
 @dataclass

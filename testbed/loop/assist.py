@@ -4,7 +4,8 @@
 - the predictor: the trained ``testbed.predict.model.TrajectoryModel`` when a model file
   is given (``assistance.model`` in the scenario, or ``testbed run --model``), else the
   odometry (CTRV) stand-in ``testbed.control.OdometryPredictor``; the summary's
-  ``predictor`` says which;
+  ``predictor`` says which; each has its own gate (``MODEL_GATE``, ``DEFAULT_GATE`` in
+  ``testbed.control.gate``), the scenario's ``assistance`` thresholds override either;
 - the MPC without a wall-clock deadline unless ``assistance.mpc_deadline_s`` sets one: a
   deadline makes the outcome depend on the machine's load, and summaries and logs must be
   identical for the same scenario and seed. Solve times go to timing.json instead.
@@ -45,12 +46,15 @@ def model_path(setup: EpisodeSetup) -> Path | None:
     return None if m is None else (setup.scenario.base_dir / m).resolve()
 
 
-def copilot_config(assistance: AssistanceConfig, tick_s: float) -> Any:
-    """The ``CoPilotConfig`` of the scenario's assistance settings."""
+def copilot_config(assistance: AssistanceConfig, tick_s: float, trained: bool = False
+                   ) -> Any:
+    """The ``CoPilotConfig`` of the scenario's assistance settings; ``trained``: for the
+    trained predictor, whose gate (``testbed.control.gate.MODEL_GATE``) was tuned for it."""
     from testbed.control import DEFAULT_COPILOT
+    from testbed.control.gate import MODEL_GATE
 
     cfg = DEFAULT_COPILOT
-    gate = cfg.gate
+    gate = MODEL_GATE if trained else cfg.gate
     # The release band follows an onset moved past it (release stays on the safe side).
     if assistance.p_on is not None:
         gate = dataclasses.replace(gate, p_on=assistance.p_on,
@@ -74,8 +78,9 @@ def make_copilot(setup: EpisodeSetup) -> CoPilot:
         return PassThrough()
     from testbed.control import Corridor, OdometryPredictor, ParallelAutonomy
 
-    cfg = copilot_config(setup.scenario.assistance, setup.scenario.step_s)
     path = model_path(setup)
+    cfg = copilot_config(setup.scenario.assistance, setup.scenario.step_s,
+                         trained=path is not None)
     if path is None:
         return ParallelAutonomy(config=cfg, corridor=Corridor.from_route(setup.route),
                                 predictor=OdometryPredictor(), predictor_label="odometry-ctrv")
