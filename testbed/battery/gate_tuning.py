@@ -47,8 +47,7 @@ from pathlib import Path
 from typing import Any
 
 from testbed.battery.calibrate import wilson
-from testbed.battery.paired import SHADOW, PairedJob, job_key, open_journal, run_job
-from testbed.battery.pool import run_many
+from testbed.battery.paired import SHADOW, PairedJob, job_key, run_job, run_journalled
 from testbed.control.gate import DEFAULT_GATE, MODEL_GATE, Gate, GateConfig
 from testbed.datatypes import Decision, GateAction, Risk
 from testbed.errors import InputError
@@ -260,16 +259,9 @@ def tune_gate(scenarios: list[str], profile: str, seeds: int, workers: int, out:
     journal = out / f"{name}.jobs.jsonl"
     header = {"profile": profile, "cameras": cameras, "assistance": dict(assistance),
               "mode": SHADOW}
-    done = open_journal(journal, header, {job_key(j.scenario, j.seed, j.mode) for j in jobs},
-                        resume)
-    todo = [j for j in jobs if job_key(j.scenario, j.seed, j.mode) not in done]
-    results: list[dict[str, Any]] = list(done.values())
-    with journal.open("a") as fh:
-        for res in run_many(todo, workers, desc="shadow", fn=run_job, done=results):
-            fh.write(json.dumps({"key": job_key(res["scenario_file"], res["seed"], SHADOW),
-                                 "result": res}) + "\n")
-            fh.flush()
-            results.append(res)
+    results = run_journalled(jobs, lambda j: job_key(j.scenario, j.seed, j.mode),
+                             lambda r: job_key(r["scenario_file"], r["seed"], SHADOW),
+                             journal, header, resume, workers, "shadow", run_job)
     failures = [r for r in results if r["failed"]]
     records = sorted((r for r in results if not r["failed"]),
                      key=lambda r: (r["scenario_file"], r["seed"]))
@@ -357,16 +349,10 @@ def closed_loop_check(records: Sequence[dict[str, Any]], cands: Sequence[dict[st
             for c in cands for r in colls]
     header = {"profile": profile, "cameras": cameras, "assistance": dict(assistance),
               "base_gate": dataclasses.asdict(base)}  # the changes are to this gate
-    wanted = {j.key for j in jobs}
-    done = open_journal(journal, header, wanted, resume or journal.exists())
-    todo = [j for j in jobs if j.key not in done]
-    results = list(done.values())
-    with journal.open("a") as fh:
-        for res in run_many(todo, workers, desc="check", fn=run_check, done=results):
-            key = job_key(res["scenario_file"], res["seed"], res["check"])
-            fh.write(json.dumps({"key": key, "result": res}) + "\n")
-            fh.flush()
-            results.append(res)
+    results = run_journalled(jobs, lambda j: j.key,
+                             lambda r: job_key(r["scenario_file"], r["seed"], r["check"]),
+                             journal, header, resume or journal.exists(), workers, "check",
+                             run_check)
     out = []
     for c in cands:
         mode = _check_mode(c["changes"])

@@ -28,9 +28,10 @@ from __future__ import annotations
 import json
 import statistics
 from collections import defaultdict
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -167,6 +168,27 @@ def open_journal(path: Path, header: dict[str, Any], wanted: set[str], resume: b
     return done
 
 
+J = TypeVar("J")
+
+
+def run_journalled(jobs: Sequence[J], key: Callable[[J], str],
+                   result_key: Callable[[dict[str, Any]], str], journal: Path,
+                   header: dict[str, Any], resume: bool, workers: int, desc: str,
+                   fn: Callable[[J], dict[str, object]]) -> list[dict[str, Any]]:
+    """Every job's result: those already in ``journal`` (a resume, see ``open_journal``)
+    and the others, run by ``fn`` on ``workers`` processes and appended to the journal as
+    each finishes (``result_key`` gives a result's key, the same as ``key`` of its job)."""
+    done = open_journal(journal, header, {key(j) for j in jobs}, resume)
+    todo = [j for j in jobs if key(j) not in done]
+    results: list[dict[str, Any]] = list(done.values())
+    with journal.open("a") as fh:
+        for res in run_many(todo, workers, desc=desc, fn=fn, done=results):
+            fh.write(json.dumps({"key": result_key(res), "result": res}) + "\n")
+            fh.flush()
+            results.append(res)
+    return results
+
+
 def paired_eval(scenarios: list[str], profile: str, seeds: int, workers: int, out: Path,
                 *, name: str | None = None, cameras: bool = False,
                 assistance: dict[str, Any] | None = None,
@@ -184,16 +206,9 @@ def paired_eval(scenarios: list[str], profile: str, seeds: int, workers: int, ou
     journal = out / f"{name}.jobs.jsonl"
     header = {"profile": profile, "cameras": cameras,
               "assistance": json.loads(json.dumps(dict(extra)))}
-    done = open_journal(journal, header, {job_key(j.scenario, j.seed, j.mode) for j in jobs},
-                        resume)
-    todo = [j for j in jobs if job_key(j.scenario, j.seed, j.mode) not in done]
-    results: list[dict[str, Any]] = list(done.values())
-    with journal.open("a") as fh:
-        for res in run_many(todo, workers, desc="paired", fn=run_job, done=results):
-            key = job_key(res["scenario_file"], res["seed"], res["mode"])
-            fh.write(json.dumps({"key": key, "result": res}) + "\n")
-            fh.flush()
-            results.append(res)
+    results = run_journalled(jobs, lambda j: job_key(j.scenario, j.seed, j.mode),
+                             lambda r: job_key(r["scenario_file"], r["seed"], r["mode"]),
+                             journal, header, resume, workers, "paired", run_job)
     by: dict[tuple[str, int], dict[str, dict[str, Any]]] = defaultdict(dict)
     failures = [r for r in results if r["failed"]]
     solve_ms: list[float] = []
