@@ -16,7 +16,6 @@ from testbed.datatypes import (
     Decision,
     DriverInput,
     GateAction,
-    Prediction,
     SensorFrame,
     WorldState,
 )
@@ -40,15 +39,16 @@ class AssistanceLevel(enum.StrEnum):
 
 
 class WarnOnly(CoPilot):
-    """The co-pilot's predictor, risk monitor and gate; INTERVENE becomes WARN."""
+    """The co-pilot's predictor, risk monitor and gate; INTERVENE becomes WARN (the
+    co-pilot in shadow mode, ``ParallelAutonomy.shadow``)."""
 
     def __init__(self, inner: CoPilot) -> None:
         from testbed.control import ParallelAutonomy
 
         if not isinstance(inner, ParallelAutonomy):
             raise TypeError("WarnOnly wraps a ParallelAutonomy co-pilot")
+        inner.shadow = True
         self.inner = inner
-        self._frame: SensorFrame | None = None
 
     @property
     def decisions(self) -> list[Decision]:
@@ -56,30 +56,22 @@ class WarnOnly(CoPilot):
 
     def reset(self) -> None:
         self.inner.reset()
-        self._frame = None
 
     def observe(self, frame: SensorFrame) -> None:
-        self._frame = frame
+        self.inner.observe(frame)
 
     def correct(self, world: WorldState, driver: DriverInput, control: AppliedControl
                 ) -> AppliedControl:
         from testbed.control.fallback import accel_bounds
 
         inner = self.inner
-        try:
-            prediction: Prediction | None = inner.predictor.predict(world, self._frame)
-        except ValueError:  # as the co-pilot: non-finite sensor values are no prediction
-            prediction = None
-        self._frame = None
-        inner._driver = control  # the decision's log record carries the driver's input
-        ego = world.ego
-        inner.scorer.add(world.time_s, ego.x_m, ego.y_m, ego.heading_rad, prediction)
-        risk = inner.monitor.assess(world, prediction, control)
-        decision = inner.gate.decide(risk)
+        inner.correct(world, driver, control)  # shadow: decides, corrects nothing
+        decision = inner.decisions[-1]
         if decision.action is GateAction.INTERVENE:
-            decision = dataclasses.replace(decision, action=GateAction.WARN,
-                                           reason=f"warn-only {decision.reason}".strip())
-        inner.decisions.append(decision)
+            inner.decisions[-1] = dataclasses.replace(
+                decision, action=GateAction.WARN,
+                reason=f"warn-only {decision.reason}".strip())
+        ego = world.ego
         lo, hi = accel_bounds(ego.speed_mps, inner.vehicle)
         lock = inner.vehicle.max_road_wheel_angle_rad
         return AppliedControl(min(max(control.road_wheel_angle_rad, -lock), lock),
