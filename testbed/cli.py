@@ -105,6 +105,13 @@ def _cmd_paired_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _profiles() -> list[str]:
+    """The driver profiles' names (for ``--profile`` choices)."""
+    from testbed.drivers.profiles import PROFILES
+
+    return PROFILES.names()
+
+
 #: Gate settings ``paired-eval --gate NAME=VALUE`` can override (``AssistanceConfig``).
 _GATE_FIELDS = {"p_on": float, "ttc_on_s": float, "min_confidence": float,
                 "p_within_ttc_s": float, "onset_ticks": int}
@@ -365,7 +372,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.set_defaults(func=_cmd_run)
     cal = sub.add_parser("calibrate", help="collision and hazard rates of driver profiles")
     cal.add_argument("scenarios", nargs="+", help="scenario YAML files")
-    cal.add_argument("--profiles", nargs="+", default=["attentive", "distracted"])
+    cal.add_argument("--profiles", nargs="+", default=["attentive", "distracted"],
+                     choices=_profiles())
     cal.add_argument("--seeds", type=int, default=50)
     cal.add_argument("--workers", type=int, default=2)
     cal.add_argument("--out", required=True, help="output directory")
@@ -412,7 +420,8 @@ def build_parser() -> argparse.ArgumentParser:
     pe = sub.add_parser("paired-eval", help="driver-only against assisted over scenario "
                                             "seeds: prevented, induced, nuisance rates")
     pe.add_argument("scenarios", nargs="+", help="scenario YAML files")
-    pe.add_argument("--profile", default="distracted", help="driver profile")
+    pe.add_argument("--profile", default="distracted", choices=_profiles(),
+                    help="driver profile")
     pe.add_argument("--seeds", type=int, default=20, help="seeds 0..N-1 per scenario")
     pe.add_argument("--workers", type=int, default=2)
     pe.add_argument("--cameras", action="store_true", help="render the cameras too")
@@ -431,7 +440,8 @@ def build_parser() -> argparse.ArgumentParser:
     tg = sub.add_parser("tune-gate", help="replay gate settings over shadow-run driver-only "
                                           "episodes of validation seeds: nuisance and lead")
     tg.add_argument("scenarios", nargs="+", help="scenario YAML files")
-    tg.add_argument("--profile", default="distracted", help="driver profile")
+    tg.add_argument("--profile", default="distracted", choices=_profiles(),
+                    help="driver profile")
     tg.add_argument("--seeds", type=int, default=20, help="seeds per scenario")
     tg.add_argument("--seed-start", type=int, default=100,
                     help="first seed (default 100: apart from paired-eval's 0..N-1)")

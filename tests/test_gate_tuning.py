@@ -158,3 +158,30 @@ def test_cli_refuses_bad_gate_overrides(tmp_path: Path,
                  "--lead-min", "nan"]) == 2
     assert "--lead-min" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_unknown_profile_is_refused_before_anything_runs(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    scenario = _scenario(tmp_path)
+    out = tmp_path / "out"
+    for cmd in ("tune-gate", "paired-eval"):
+        with pytest.raises(SystemExit) as exc:
+            main([cmd, scenario, "--profile", "nobody", "--out", str(out)])
+        assert exc.value.code == 2
+        assert "invalid choice: 'nobody'" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def _broken(job: PairedJob) -> dict[str, object]:
+    """A worker whose episode fails (module level: the pool pickles it)."""
+    return {"scenario_file": job.scenario, "seed": job.seed, "mode": SHADOW, "failed": True,
+            "error": "RuntimeError: boom"}
+
+
+def test_a_run_whose_episodes_all_fail_is_an_error(tmp_path: Path,
+                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(tuning, "run_job", _broken)
+    from testbed.errors import SimulationError
+
+    with pytest.raises(SimulationError, match="boom"):
+        tuning.tune_gate([_scenario(tmp_path)], "distracted", 1, 1, tmp_path / "out")

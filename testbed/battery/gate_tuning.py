@@ -50,7 +50,7 @@ from testbed.battery.calibrate import wilson
 from testbed.battery.paired import SHADOW, PairedJob, job_key, run_job, run_journalled
 from testbed.control.gate import DEFAULT_GATE, MODEL_GATE, Gate, GateConfig
 from testbed.datatypes import Decision, GateAction, Risk
-from testbed.errors import InputError
+from testbed.errors import InputError, SimulationError
 from testbed.fileio import write_atomic
 from testbed.loop.episode import EpisodeResult
 
@@ -265,6 +265,9 @@ def tune_gate(scenarios: list[str], profile: str, seeds: int, workers: int, out:
     failures = [r for r in results if r["failed"]]
     records = sorted((r for r in results if not r["failed"]),
                      key=lambda r: (r["scenario_file"], r["seed"]))
+    if not records:
+        raise SimulationError(f"every shadow episode failed ({len(failures)}); the first: "
+                              f"{failures[0]['error'] if failures else 'none ran'}")
     # The gate the co-pilot would use is the base: the trained predictor's, or the
     # stand-in's (``testbed.loop.assist.copilot_config``).
     base = MODEL_GATE if model else DEFAULT_GATE
@@ -412,6 +415,9 @@ def table_md(result: dict[str, Any]) -> str:
     cols = ("| gate setting | nuisance | collisions covered | hazardous covered | "
             "admissible |\n|---|---|---|---|---|")
     d = result["default"]
+    if result["failures"]:
+        head += (f" {len(result['failures'])} episodes failed and are left out (their "
+                 f"errors: the JSON's `failures`).")
     lines = [head, "", cols, _row(d, d, lm, "default: "), _row(result["chosen"], d, lm,
                                                                "**pick**: "), "",
              "Frontier (no other setting has less nuisance and covers as much):", "", cols]
