@@ -105,6 +105,27 @@ def _cmd_paired_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _seed_runs(p: argparse.ArgumentParser, *, seed_start: int, name: str | None,
+               model_help: str) -> None:
+    """The arguments of a run over scenarios x seeds of one driver profile, journalled in
+    OUT/NAME.jobs.jsonl (paired-eval, tune-gate)."""
+    p.add_argument("scenarios", nargs="+", help="scenario YAML files")
+    p.add_argument("--profile", default="distracted", choices=_profiles(),
+                   help="driver profile")
+    p.add_argument("--seeds", type=int, default=20, help="seeds per scenario")
+    p.add_argument("--seed-start", type=int, default=seed_start,
+                   help=f"first seed (default {seed_start}; the seeds are "
+                        "SEED_START..SEED_START+N-1; paired evaluations report 0..N-1, "
+                        "gate tuning uses 100..)")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--model", default=None, help=model_help)
+    p.add_argument("--name", default=name,
+                   help="output name" + ("" if name else " (default paired_PROFILE)"))
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run recorded in OUT/NAME.jobs.jsonl")
+
+
 def _profiles() -> list[str]:
     """The driver profiles' names (for ``--profile`` choices)."""
     from testbed.drivers.profiles import PROFILES
@@ -419,43 +440,21 @@ def build_parser() -> argparse.ArgumentParser:
     bench.set_defaults(func=_cmd_bench)
     pe = sub.add_parser("paired-eval", help="driver-only against assisted over scenario "
                                             "seeds: prevented, induced, nuisance rates")
-    pe.add_argument("scenarios", nargs="+", help="scenario YAML files")
-    pe.add_argument("--profile", default="distracted", choices=_profiles(),
-                    help="driver profile")
-    pe.add_argument("--seeds", type=int, default=20, help="seeds 0..N-1 per scenario")
-    pe.add_argument("--workers", type=int, default=2)
+    _seed_runs(pe, seed_start=0, name=None, model_help="trained predictor for the co-pilot "
+               "(turns the cameras on; default: the odometry stand-in)")
     pe.add_argument("--cameras", action="store_true", help="render the cameras too")
-    pe.add_argument("--model", default=None,
-                    help="trained predictor for the co-pilot (turns the cameras on; "
-                         "default: the odometry stand-in)")
-    pe.add_argument("--name", default=None, help="output name (default paired_PROFILE)")
-    pe.add_argument("--out", required=True, help="output directory")
-    pe.add_argument("--resume", action="store_true",
-                    help="continue the run recorded in OUT/NAME.jobs.jsonl")
-    pe.add_argument("--seed-start", type=int, default=0,
-                    help="first seed (seeds SEED_START..SEED_START+N-1)")
     pe.add_argument("--gate", action="append", default=[], metavar="NAME=VALUE",
                     help=f"override a gate setting ({', '.join(_GATE_FIELDS)}); repeatable")
     pe.set_defaults(func=_cmd_paired_eval)
     tg = sub.add_parser("tune-gate", help="replay gate settings over shadow-run driver-only "
                                           "episodes of validation seeds: nuisance and lead")
-    tg.add_argument("scenarios", nargs="+", help="scenario YAML files")
-    tg.add_argument("--profile", default="distracted", choices=_profiles(),
-                    help="driver profile")
-    tg.add_argument("--seeds", type=int, default=20, help="seeds per scenario")
-    tg.add_argument("--seed-start", type=int, default=100,
-                    help="first seed (default 100: apart from paired-eval's 0..N-1)")
-    tg.add_argument("--workers", type=int, default=2)
-    tg.add_argument("--model", default=None, help="trained predictor (turns the cameras on)")
+    _seed_runs(tg, seed_start=100, name="gate_tuning",
+               model_help="trained predictor (turns the cameras on)")
     tg.add_argument("--lead-min", type=float, default=1.0,
                     help="lead [s] of the first intervention that counts as in time")
     tg.add_argument("--check", type=int, default=3,
                     help="frontier settings run in closed loop on the driver-only "
                          "collisions beside the default (0: pick by the replay alone)")
-    tg.add_argument("--name", default="gate_tuning", help="output name")
-    tg.add_argument("--out", required=True, help="output directory")
-    tg.add_argument("--resume", action="store_true",
-                    help="continue the run recorded in OUT/NAME.jobs.jsonl")
     tg.set_defaults(func=_cmd_tune_gate)
     renders = sub.add_parser("renders", help="camera contact sheets of every library "
                                              "intersection and weather")
