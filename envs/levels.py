@@ -62,7 +62,7 @@ class WarnOnly(CoPilot):
 
     def correct(self, world: WorldState, driver: DriverInput, control: AppliedControl
                 ) -> AppliedControl:
-        from testbed.control.fallback import accel_bounds
+        from testbed.control.fallback import to_limits
 
         inner = self.inner
         inner.correct(world, driver, control)  # shadow: decides, corrects nothing
@@ -71,11 +71,7 @@ class WarnOnly(CoPilot):
             inner.decisions[-1] = dataclasses.replace(
                 decision, action=GateAction.WARN,
                 reason=f"warn-only {decision.reason}".strip())
-        ego = world.ego
-        lo, hi = accel_bounds(ego.speed_mps, inner.vehicle)
-        lock = inner.vehicle.max_road_wheel_angle_rad
-        return AppliedControl(min(max(control.road_wheel_angle_rad, -lock), lock),
-                              min(max(control.accel_mps2, lo), hi))
+        return to_limits(control, world.ego.speed_mps, inner.vehicle)
 
     def log_records(self) -> list[tuple[str, dict[str, object]]]:
         return self.inner.log_records()

@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 from testbed.errors import InputError, SimulationError, report_crashes_to
-from testbed.scenario import Backend, Mode
+from testbed.scenario import GATE_SETTINGS, Backend, Mode
 
 
 class _Parser(argparse.ArgumentParser):
@@ -77,23 +77,36 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _scenario_files(paths: list[str]) -> None:
+    """Refuse (by name) a scenario file that is not there."""
+    for s in paths:
+        if not Path(s).is_file():
+            raise InputError(s, "", "scenario file not found")
+
+
+def _model_file(value: str | None) -> str | None:
+    """The ``--model`` file, resolved, once it has loaded (None without one)."""
+    if not value:
+        return None
+    from testbed.predict.model import TrajectoryModel
+
+    path = Path(value).resolve()
+    if not path.is_file():
+        raise InputError("--model", "", f"model file not found: {path}")
+    TrajectoryModel.load(path)  # a wrong or corrupt file: InputError naming it
+    return str(path)
+
+
 def _cmd_paired_eval(args: argparse.Namespace) -> int:
     from testbed.battery.paired import paired_eval, table_md
 
-    for s in args.scenarios:
-        if not Path(s).is_file():
-            raise InputError(s, "", "scenario file not found")
+    _scenario_files(args.scenarios)
     if args.seeds < 1 or args.workers < 1:
         raise InputError("--seeds/--workers", "", "must be >= 1")
     assistance: dict[str, object] | None = None
-    if args.model:
-        from testbed.predict.model import TrajectoryModel
-
-        model = Path(args.model).resolve()
-        if not model.is_file():
-            raise InputError("--model", "", f"model file not found: {model}")
-        TrajectoryModel.load(model)  # a wrong or corrupt file: InputError naming it
-        assistance = {"model": str(model)}
+    model = _model_file(args.model)
+    if model is not None:
+        assistance = {"model": model}
     if args.gate:
         assistance = {**(assistance or {}), **_gate_overrides(args.gate)}
     # The trained predictor reads the cameras; the odometry stand-in does not.
@@ -134,8 +147,7 @@ def _profiles() -> list[str]:
 
 
 #: Gate settings ``paired-eval --gate NAME=VALUE`` can override (``AssistanceConfig``).
-_GATE_FIELDS = {"p_on": float, "ttc_on_s": float, "min_confidence": float,
-                "p_within_ttc_s": float, "onset_ticks": int}
+_GATE_FIELDS = {name: int if name == "onset_ticks" else float for name in GATE_SETTINGS}
 
 
 def _gate_overrides(items: list[str]) -> dict[str, object]:
@@ -161,23 +173,13 @@ def _gate_overrides(items: list[str]) -> dict[str, object]:
 def _cmd_tune_gate(args: argparse.Namespace) -> int:
     from testbed.battery.gate_tuning import table_md, tune_gate
 
-    for s in args.scenarios:
-        if not Path(s).is_file():
-            raise InputError(s, "", "scenario file not found")
+    _scenario_files(args.scenarios)
     if args.seeds < 1 or args.workers < 1 or args.seed_start < 0 or args.check < 0:
         raise InputError("--seeds/--workers/--seed-start/--check", "",
                          "need seeds >= 1, workers >= 1, seed-start >= 0, check >= 0")
     if not (math.isfinite(args.lead_min) and args.lead_min >= 0):
         raise InputError("--lead-min", str(args.lead_min), "must be a number >= 0")
-    model = None
-    if args.model:
-        from testbed.predict.model import TrajectoryModel
-
-        path = Path(args.model).resolve()
-        if not path.is_file():
-            raise InputError("--model", "", f"model file not found: {path}")
-        TrajectoryModel.load(path)  # a wrong or corrupt file: InputError naming it
-        model = str(path)
+    model = _model_file(args.model)
     result = tune_gate(args.scenarios, args.profile, args.seeds, args.workers, Path(args.out),
                        seed_start=args.seed_start, name=args.name, model=model,
                        lead_min_s=args.lead_min, resume=args.resume, check=args.check)
@@ -289,9 +291,7 @@ def _cmd_renders(args: argparse.Namespace) -> int:
 def _cmd_calibrate(args: argparse.Namespace) -> int:
     from testbed.battery.calibrate import calibrate
 
-    for s in args.scenarios:
-        if not Path(s).is_file():
-            raise InputError(s, "", "scenario file not found")
+    _scenario_files(args.scenarios)
     if args.seeds < 1 or args.workers < 1:
         raise InputError("--seeds/--workers", "", "must be >= 1")
     calibrate(args.scenarios, args.profiles, args.seeds, args.workers, Path(args.out))

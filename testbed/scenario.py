@@ -247,6 +247,11 @@ class FaultConfig:
         _positive("duration_s", self.duration_s)
 
 
+#: The gate settings a scenario's ``assistance`` (and ``testbed paired-eval --gate``) can
+#: override; the names of ``testbed.control.GateConfig``'s fields.
+GATE_SETTINGS = ("p_on", "ttc_on_s", "min_confidence", "p_within_ttc_s", "onset_ticks")
+
+
 @dataclass(frozen=True, slots=True)
 class AssistanceConfig:
     """Co-pilot settings; the mode can be overridden by ``testbed run --mode``.

@@ -48,7 +48,7 @@ from typing import Any
 
 from testbed.battery.calibrate import wilson
 from testbed.battery.paired import SHADOW, PairedJob, job_key, run_job, run_journalled
-from testbed.control.gate import DEFAULT_GATE, MODEL_GATE, Gate, GateConfig
+from testbed.control.gate import DEFAULT_GATE, MODEL_GATE, Gate, GateConfig, with_onset
 from testbed.datatypes import Decision, GateAction, Risk
 from testbed.errors import InputError, SimulationError
 from testbed.fileio import write_atomic
@@ -125,14 +125,6 @@ def first_intervention(ticks: Sequence[Risk], config: GateConfig) -> float | Non
     return None
 
 
-def _admissible_p_off(cfg: GateConfig, changes: dict[str, Any]) -> GateConfig:
-    """``cfg`` with ``changes``; the release bands follow an onset moved past them (as
-    ``testbed.loop.assist.copilot_config`` does)."""
-    out = dataclasses.replace(cfg, **changes)
-    return dataclasses.replace(out, p_off=min(out.p_off, out.p_on / 3.0),
-                               ttc_off_s=max(out.ttc_off_s, out.ttc_on_s + 1.0))
-
-
 def settings(grid: dict[str, tuple[Any, ...]] = GRID,
              base: GateConfig = DEFAULT_GATE) -> list[dict[str, Any]]:
     """Every combination of ``grid`` as a dict of changed fields (the default's own value
@@ -151,7 +143,7 @@ def score(records: Sequence[dict[str, Any]], ticks: Sequence[Sequence[Risk]],
           base: GateConfig = DEFAULT_GATE) -> dict[str, Any]:
     """One setting's replay over every record: nuisance, and per hazardous episode the
     lead of its first intervention over the critical moment."""
-    cfg = _admissible_p_off(base, changes)
+    cfg = with_onset(base, **changes)
     nuisance = n_safe = covered = n_haz = 0
     leads: dict[str, float | None] = {}
     for rec, tk in zip(records, ticks, strict=True):
@@ -290,7 +282,7 @@ def tune_gate(scenarios: list[str], profile: str, seeds: int, workers: int, out:
         "collisions": sum(bool(r["collision"]) for r in records),
         "default": rows[0], "chosen": chosen,
         "base_gate": dataclasses.asdict(base),
-        "chosen_gate": dataclasses.asdict(_admissible_p_off(base, chosen["changes"])),
+        "chosen_gate": dataclasses.asdict(with_onset(base, **chosen["changes"])),
         "frontier": front, "checked": checked,
         "failures": [{k: f.get(k) for k in ("scenario_file", "seed", "error")}
                      for f in failures],

@@ -22,10 +22,10 @@ from testbed.control.corridor import Corridor
 from testbed.control.fallback import (
     DEFAULT_FALLBACK,
     FallbackConfig,
-    accel_bounds,
     brake_in_lane,
     clamp,
     shifted_plan,
+    to_limits,
 )
 from testbed.control.gate import DEFAULT_GATE, Gate, GateConfig
 from testbed.control.motion import ConstantTurnRate, OdometryPredictor, UserMotion
@@ -176,10 +176,7 @@ class ParallelAutonomy(CoPilot):
         else:
             self.mpc.reset()
             self._plan = None
-            lo, hi = accel_bounds(world.ego.speed_mps, self.vehicle)
-            lock = self.vehicle.max_road_wheel_angle_rad
-            cmd = AppliedControl(min(max(control.road_wheel_angle_rad, -lock), lock),
-                                 min(max(control.accel_mps2, lo), hi))
+            cmd = to_limits(control, world.ego.speed_mps, self.vehicle)
         self._prev = cmd
         # wall-clock seconds of this tick's stages (benchmarks only; never in a summary)
         self.last_stage_s = {"predictor": t1 - t0, "risk": t2 - t1, "gate": t3 - t2,

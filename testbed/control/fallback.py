@@ -64,6 +64,16 @@ def within_bounds(cmd: AppliedControl, speed_mps: float,
             and lo <= cmd.accel_mps2 <= hi)
 
 
+def to_limits(control: AppliedControl, speed_mps: float,
+              vp: VehicleParams = DEFAULT_VEHICLE) -> AppliedControl:
+    """``control`` clipped to the steering lock and the powertrain's range at this speed
+    (what the co-pilot passes on when it does not correct)."""
+    lo, hi = accel_bounds(speed_mps, vp)
+    lock = vp.max_road_wheel_angle_rad
+    return AppliedControl(min(max(control.road_wheel_angle_rad, -lock), lock),
+                          min(max(control.accel_mps2, lo), hi))
+
+
 def clamp(delta: float, accel: float, ego: EgoState, prev: AppliedControl | None,
           vp: VehicleParams, dt_s: float, max_jerk_mps3: float | None) -> AppliedControl:
     """A finite command within the lock, the steering rate from the current road-wheel

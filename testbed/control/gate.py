@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 from testbed.datatypes import Decision, GateAction, Risk
 
@@ -69,6 +70,19 @@ class GateConfig:
         if self.min_on_ticks < 1 or self.release_ticks < 1 or self.onset_ticks < 1:
             raise ValueError("GateConfig: onset_ticks, min_on_ticks and release_ticks must "
                              "be >= 1")
+
+
+def with_onset(base: GateConfig, **changes: Any) -> GateConfig:
+    """``base`` with ``changes`` to its fields; the release bands follow an onset moved
+    past them, so that release stays on the safe side: ``p_off`` at most ``p_on / 3``
+    when ``p_on`` changes, ``ttc_off_s`` at least ``ttc_on_s + 1`` when ``ttc_on_s``
+    does."""
+    bands: dict[str, Any] = {}
+    if "p_on" in changes:
+        bands["p_off"] = min(base.p_off, changes["p_on"] / 3.0)
+    if "ttc_on_s" in changes:
+        bands["ttc_off_s"] = max(base.ttc_off_s, changes["ttc_on_s"] + 1.0)
+    return dataclasses.replace(base, **changes, **bands)
 
 
 #: The gate of the odometry (CTRV) stand-in predictor (``results/assisted/tuning/README.md``).

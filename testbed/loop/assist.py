@@ -21,7 +21,7 @@ from typing import Any
 from testbed.datatypes import Prediction, SensorFrame, WorldState
 from testbed.loop.episode import CoPilot, PassThrough
 from testbed.loop.setup import EpisodeSetup
-from testbed.scenario import AssistanceConfig, Mode
+from testbed.scenario import GATE_SETTINGS, AssistanceConfig, Mode
 
 
 class ModelPredictor:
@@ -51,23 +51,12 @@ def copilot_config(assistance: AssistanceConfig, tick_s: float, trained: bool = 
     """The ``CoPilotConfig`` of the scenario's assistance settings; ``trained``: for the
     trained predictor, whose gate (``testbed.control.gate.MODEL_GATE``) was tuned for it."""
     from testbed.control import DEFAULT_COPILOT
-    from testbed.control.gate import MODEL_GATE
+    from testbed.control.gate import MODEL_GATE, with_onset
 
     cfg = DEFAULT_COPILOT
-    gate = MODEL_GATE if trained else cfg.gate
-    # The release band follows an onset moved past it (release stays on the safe side).
-    if assistance.p_on is not None:
-        gate = dataclasses.replace(gate, p_on=assistance.p_on,
-                                   p_off=min(gate.p_off, assistance.p_on / 3.0))
-    if assistance.ttc_on_s is not None:
-        gate = dataclasses.replace(gate, ttc_on_s=assistance.ttc_on_s,
-                                   ttc_off_s=max(gate.ttc_off_s, assistance.ttc_on_s + 1.0))
-    if assistance.min_confidence is not None:
-        gate = dataclasses.replace(gate, min_confidence=assistance.min_confidence)
-    if assistance.p_within_ttc_s is not None:
-        gate = dataclasses.replace(gate, p_within_ttc_s=assistance.p_within_ttc_s)
-    if assistance.onset_ticks is not None:
-        gate = dataclasses.replace(gate, onset_ticks=assistance.onset_ticks)
+    changes = {f: getattr(assistance, f) for f in GATE_SETTINGS
+               if getattr(assistance, f) is not None}
+    gate = with_onset(MODEL_GATE if trained else cfg.gate, **changes)
     mpc = dataclasses.replace(cfg.mpc, deadline_s=assistance.mpc_deadline_s)
     return dataclasses.replace(cfg, gate=gate, mpc=mpc, tick_s=tick_s)
 
