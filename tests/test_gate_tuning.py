@@ -142,7 +142,9 @@ def test_tune_gate_writes_tables_and_resumes(tmp_path: Path,
                              grid=grid, resume=True, check=1)
     assert again["chosen"] == res["chosen"]
     assert again["frontier"] == res["frontier"]
-    assert "shadow: 2/2 episodes" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "shadow: 2/2 episodes" in err
+    assert "replay: 4/4 settings," in err  # the replay has its progress line too
 
 
 def test_cli_refuses_bad_gate_overrides(tmp_path: Path,

@@ -36,18 +36,20 @@ moment), then the fewest changes from the default.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import itertools
 import json
 import math
 import multiprocessing as mp
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from testbed.battery.calibrate import wilson
 from testbed.battery.paired import SHADOW, PairedJob, job_key, run_job, run_journalled
+from testbed.battery.progress import Progress
 from testbed.control.gate import DEFAULT_GATE, MODEL_GATE, Gate, GateConfig, with_onset
 from testbed.datatypes import Decision, GateAction, Risk
 from testbed.errors import InputError, SimulationError
@@ -181,11 +183,20 @@ def score_all(records: list[dict[str, Any]], changes: list[dict[str, Any]],
     ``workers`` processes."""
     global _SHARED
     _SHARED = (records, [risks(r) for r in records], lead_min_s, base)
+    rows: list[dict[str, Any]] = []
     try:
-        if workers <= 1 or len(changes) < 2 or "fork" not in mp.get_all_start_methods():
-            return [_score_one(ch) for ch in changes]
-        with mp.get_context("fork").Pool(workers) as pool:
-            return pool.map(_score_one, changes, chunksize=max(1, len(changes) // (8 * workers)))
+        with contextlib.ExitStack() as stack, Progress(len(changes), 0, "replay", lambda r: {},
+                                                       unit="settings") as progress:
+            if workers <= 1 or len(changes) < 2 or "fork" not in mp.get_all_start_methods():
+                done: Iterable[dict[str, Any]] = map(_score_one, changes)
+            else:
+                pool = stack.enter_context(mp.get_context("fork").Pool(workers))
+                done = pool.imap(_score_one, changes,
+                                 chunksize=max(1, len(changes) // (32 * workers)))
+            for row in done:  # in the order of ``changes``
+                rows.append(row)
+                progress.update(row)
+        return rows
     finally:
         _SHARED = None
 

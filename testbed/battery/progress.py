@@ -28,16 +28,18 @@ class Progress:
         desc: the label.
         counter: the counts one finished episode adds (key order is the display order).
         rows: the episodes already done.
+        unit: what is counted (``episodes``; e.g. ``settings`` for a gate replay).
     """
 
     LINE_EVERY_S = 15.0
 
     def __init__(self, total: int, initial: int, desc: str, counter: Counter,
-                 rows: Iterable[dict[str, Any]] = ()) -> None:
-        self.desc = desc
+                 rows: Iterable[dict[str, Any]] = (), unit: str = "episodes") -> None:
+        self.desc, self.unit = desc, unit
         self._counter = counter
-        self.bar = tqdm(total=total, initial=initial, desc=desc, unit="ep",
-                        dynamic_ncols=True, disable=None, file=sys.stderr)
+        self.bar = tqdm(total=total, initial=initial, desc=desc,
+                        unit="ep" if unit == "episodes" else unit, dynamic_ncols=True,
+                        disable=None, file=sys.stderr)
         self.counts: dict[str, int] = {}
         for r in rows:
             self._count(r)
@@ -62,7 +64,8 @@ class Progress:
             ran = self.done - self.initial
             eta = (now - self._t0) / ran * (self.total - self.done)
             counts = ", ".join(f"{k} {v}" for k, v in self.counts.items())
-            print(f"{self.desc}: {self.done}/{self.total} episodes ({counts}), "
+            counts = f" ({counts})" if counts else ""
+            print(f"{self.desc}: {self.done}/{self.total} {self.unit}{counts}, "
                   f"{now - self._t0:.0f} s, about {eta:.0f} s left", file=sys.stderr,
                   flush=True)
 
