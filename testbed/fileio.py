@@ -1,4 +1,5 @@
-"""Atomic file writes: readers see the old file or the whole new one, never a part.
+"""Atomic file writes (readers see the old file or the whole new one, never a part) and
+the cache folder.
 
 The data goes to a temporary name in the target's folder, is flushed and fsynced, and is
 renamed over the target (``os.replace``, atomic on POSIX); on any error the temporary
@@ -26,3 +27,10 @@ def write_atomic(path: str | Path, data: bytes | str, mode: int = 0o644) -> None
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def cache_root() -> Path:
+    """Where built artefacts are cached (networks, exported models): ``$TESTBED_CACHE``,
+    else ``~/.cache/testbed``."""
+    env = os.environ.get("TESTBED_CACHE")
+    return Path(env) if env else Path.home() / ".cache" / "testbed"

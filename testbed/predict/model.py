@@ -155,11 +155,14 @@ def past_coefficients(spec: ModelSpec, past_xy: npt.ArrayLike, past_t: npt.Array
 
 
 class _Joint(torch.nn.Module):
-    """Both networks and the tensor work of a tick behind one call, so that one traced
+    """Both networks and the tensor work of a tick behind one call, so that one exported
     graph serves it: the GMM, the variational mean's positions at the horizons, the
-    components' standard deviations and normalised weights (for the samples) and the
-    estimator's error-curve coefficients. At batch 1 the cost is per-op Python overhead,
-    so every op moved into the graph counts."""
+    trajectory samples and the estimator's error-curve coefficients. At batch 1 the cost
+    is per-op overhead, so every op moved into the graph counts.
+
+    The samples are of batch element 0 (online prediction is batch 1), drawn from the
+    noise given: ``u`` [S] uniform in [0, 1) picks each sample's component by inverse
+    CDF of the mixture weights, ``eps`` [S, D] standard normal scales its deviation."""
 
     def __init__(self, predictor: VariationalPredictor, estimator: ConfidenceEstimator,
                  future_matrix: torch.Tensor) -> None:
@@ -168,7 +171,8 @@ class _Joint(torch.nn.Module):
         self.estimator = estimator
         self.register_buffer("future_matrix", future_matrix.float())  # [H, degree + 1]
 
-    def forward(self, inputs: PredictorInputs) -> tuple[torch.Tensor, ...]:
+    def forward(self, inputs: PredictorInputs, u: torch.Tensor, eps: torch.Tensor
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         raw_w, means, log_std = self.predictor(inputs)
         coeffs = self.estimator(inputs)  # [B, E, 3]
         w = positive_weights(raw_w)
@@ -176,7 +180,13 @@ class _Joint(torch.nn.Module):
         mean = torch.einsum("bk,bkd->bd", w, means)  # [B, D], the mixture's mean
         c = mean.reshape(mean.shape[0], -1, 2)  # [B, degree + 1, 2]
         mean_xy = torch.einsum("hk,bkd->bhd", self.future_matrix, c)  # [B, H, 2]
-        return w, means, component_std(log_std), mean_xy, coeffs
+        # component of each sample: how many of the first K - 1 cumulative weights u passes
+        cdf = torch.cumsum(w[0], dim=0)[:-1]  # [K - 1]
+        k = (u[:, None] >= cdf[None, :]).sum(dim=1)  # [S]
+        draws = means[0, k] + component_std(log_std)[0, k] * eps  # [S, D]
+        samples = torch.einsum("hk,skd->shd", self.future_matrix,
+                               draws.reshape(draws.shape[0], -1, 2))  # [S, H, 2]
+        return mean_xy, samples, coeffs
 
 
 @contextlib.contextmanager
@@ -185,8 +195,8 @@ def _native_convolutions() -> Iterator[None]:
 
     At batch 1 on our tiny images (3 cameras of 3x24x32), a oneDNN convolution costs about
     160 us a call here, mostly set-up; the native kernel about a quarter of that, with the
-    same outputs (the traced graph's six convolutions went from ~1 ms to ~0.6 ms). Only the
-    online path uses it; the flag is restored on exit.
+    same outputs (six convolutions a tick went from ~1 ms to ~0.6 ms). Eager online prediction
+    (a model not compiled) uses it; the flag is restored on exit.
     """
     previous = torch._C._get_mkldnn_enabled()
     torch._C._set_mkldnn_enabled(False)
@@ -212,7 +222,7 @@ class TrajectoryModel:
         self.estimator = ConfidenceEstimator(self.spec.network, experts=len(EXPERTS))
         self.meta: dict[str, Any] = dict(meta or {})
         self._horizons = torch.as_tensor(self.spec.horizons_s)
-        self._traced: Any = None
+        self._online: Any = None
         self._past_solver: tuple[bytes, FloatArray] | None = None
         self._generator = torch.Generator().manual_seed(0)
         self._future_matrix = torch.as_tensor(
@@ -299,10 +309,10 @@ class TrajectoryModel:
 
     # -- online -----------------------------------------------------------------------------
     def eval(self) -> TrajectoryModel:
-        """Evaluation mode for both networks (drops the traced copies, see ``compile``)."""
+        """Evaluation mode for both networks (drops the exported graph, see ``compile``)."""
         self.predictor.eval()
         self.estimator.eval()
-        self._traced = None
+        self._online = None
         return self
 
     def reseed(self, seed: int) -> TrajectoryModel:
@@ -312,19 +322,19 @@ class TrajectoryModel:
         return self
 
     def compile(self) -> TrajectoryModel:
-        """Trace and freeze both networks for batch-1 online use (about 10x faster than
-        eager at batch 1: the cost there is Python overhead, not arithmetic)."""
-        import warnings
+        """Export both networks and the tick's tensor work as one graph for batch-1
+        online use, run by ONNX Runtime on one thread (``testbed.predict.runtime``: about
+        4x faster than traced TorchScript, 10x than eager; the cost at batch 1 is per-op
+        overhead, not arithmetic)."""
+        from testbed.predict.runtime import OnnxJoint
 
         self.eval()
         w, h = self.spec.image_size
-        example = PredictorInputs(torch.zeros(1, self.spec.network.past_dim), torch.zeros(1, 2),
-                                  torch.zeros(1, 2),
-                                  torch.zeros(1, len(CAMERAS), 3, h, w, dtype=torch.uint8))
-        with torch.no_grad(), warnings.catch_warnings(), _native_convolutions():
-            # torch 2.13 deprecates jit.trace for torch.export, which is not faster here
-            warnings.simplefilter("ignore", DeprecationWarning)
-            self._traced = torch.jit.freeze(torch.jit.trace(self._joint().eval(), (example,)))
+        example = (torch.zeros(1, self.spec.network.past_dim), torch.zeros(1, 2),
+                   torch.zeros(1, 2), torch.zeros(1, len(CAMERAS), 3, h, w, dtype=torch.uint8),
+                   torch.zeros(self.spec.samples), torch.zeros(self.spec.samples,
+                                                               self.spec.future_dim))
+        self._online = OnnxJoint(self._joint().eval(), example, self.spec.to_dict())
         return self
 
     def _joint(self) -> _Joint:
@@ -339,9 +349,10 @@ class TrajectoryModel:
         dropout-noisy predictions.
         """
         inputs = self.frame_inputs(frame)
-        joint = self._traced if self._traced is not None else self._joint()
+        u, eps = self._noise(generator or self._generator)
+        joint = self._online if self._online is not None else self._joint()
         with _native_convolutions():
-            w, means, std, mean_xy, est = joint(inputs)
+            mean_xy, samples, est = joint(inputs, u, eps)
         var_xy = mean_xy[0].double().numpy()  # [H, 2]
         speed = frame.imu.speed_mps if frame.imu.valid else frame.can.wheel_speed_mps
         yaw = frame.imu.yaw_rate_radps if frame.imu.valid else 0.0
@@ -350,22 +361,16 @@ class TrajectoryModel:
         coeffs = est[0].double().numpy()  # [E, 3]
         choice = choose_experts(coeffs, self.spec.horizons_s, self.spec.threshold_m)
         errors = np.maximum(coeffs @ self._powers, 0.0)  # [E, H], as the arbiter's curves
-        samples = self._samples(w, means, std, generator or self._generator)  # [S, H, 2]
         return Prediction(frame.time_s, self.spec.horizons_s, EXPERTS,
-                          np.stack([var_xy, odo_xy]), samples, errors,
+                          np.stack([var_xy, odo_xy]), samples.double().numpy(), errors,
                           choice.expert_index, choice.uncertain)
 
-    def _samples(self, w: torch.Tensor, means: torch.Tensor, std: torch.Tensor,
-                 generator: torch.Generator | None) -> FloatArray:
-        """[S, H, 2] draws from the mixture of normalised weights w [1, K], means and
-        standard deviations [1, K, D]."""
+    def _noise(self, generator: torch.Generator | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """The draws behind one prediction's samples: ``u`` [S] uniform (the components)
+        and ``eps`` [S, D] standard normal (see ``_Joint``)."""
         s = self.spec.samples
-        if s == 0:
-            return np.zeros((0, len(self.spec.horizons_s), 2))
-        k = torch.multinomial(w[0], s, replacement=True, generator=generator)  # [S]
-        eps = torch.randn(s, means.shape[-1], generator=generator, dtype=means.dtype)
-        coeffs = means[0, k] + std[0, k] * eps  # [S, D]
-        return self.positions(coeffs).double().numpy()
+        return (torch.rand(s, generator=generator),
+                torch.randn(s, self.spec.future_dim, generator=generator))
 
     # -- files ------------------------------------------------------------------------------
     def save(self, path: Path) -> None:

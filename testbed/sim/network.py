@@ -31,7 +31,7 @@ from typing import IO
 import yaml
 
 from testbed.errors import InputError, SimulationError
-from testbed.fileio import write_atomic
+from testbed.fileio import cache_root, write_atomic
 from testbed.scenario import LIBRARY_DIR, SignalConfig
 
 #: Bump when the post-processing below changes, so old cache entries are not reused.
@@ -267,8 +267,7 @@ def _check_built(data: bytes, spec: _Spec, src: Path) -> None:
 
 
 def _default_cache_dir() -> Path:
-    env = os.environ.get("TESTBED_CACHE")
-    return Path(env) / "networks" if env else Path.home() / ".cache" / "testbed" / "networks"
+    return cache_root() / "networks"
 
 
 def build_library_network(name: str, signals: SignalConfig,

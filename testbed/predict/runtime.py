@@ -1,0 +1,136 @@
+"""The online runtime of the networks: one tick's graph exported to ONNX, run by ONNX
+Runtime on one thread.
+
+At batch 1 the networks' cost is per-operator overhead, not arithmetic. Measured here on
+frames of the bench scenario (both networks and the tick's tensor work, one core):
+TorchScript (traced and frozen) 0.7-1.1 ms a call, ONNX Runtime 0.2 ms. Its outputs match
+torch's to about 1e-5 (float32 kernels that sum in another order); on one thread they are
+the same from run to run, so an episode stays the same bit for bit.
+
+Exporting takes about 1.7 s, and every episode of a battery runs in a fresh process that
+loads the model again. So the exported graph is cached under ``cache_root()/models``,
+keyed by a hash of everything it is made from (the weights, the spec, the versions of
+torch and of the exporter); a worker then builds its session in about 30 ms. A cache
+file that ONNX Runtime cannot read is exported again and replaced.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from testbed.fileio import cache_root, write_atomic
+from testbed.predict.batch import PredictorInputs
+
+#: bump when the exported graph changes for the same weights (inputs, outputs, opset)
+_EXPORT_FORMAT = "testbed-joint-onnx-2"
+_OPSET = 17
+INPUT_NAMES = ("past", "can", "imu", "images", "u", "eps")
+OUTPUT_NAMES = ("mean_xy", "samples", "error_coeffs")
+
+
+class _Flat(torch.nn.Module):
+    """The joint module with its inputs as plain tensors (ONNX has no named tuples)."""
+
+    def __init__(self, joint: torch.nn.Module) -> None:
+        super().__init__()
+        self.joint = joint
+
+    def forward(self, past: torch.Tensor, can: torch.Tensor, imu: torch.Tensor,
+                images: torch.Tensor, u: torch.Tensor, eps: torch.Tensor
+                ) -> tuple[torch.Tensor, ...]:
+        out: tuple[torch.Tensor, ...] = self.joint(PredictorInputs(past, can, imu, images),
+                                                   u, eps)
+        return out
+
+
+def _key(joint: torch.nn.Module, spec: dict[str, Any]) -> str:
+    import onnx
+
+    h = hashlib.sha256()
+    for part in (_EXPORT_FORMAT, str(_OPSET), torch.__version__, onnx.__version__,
+                 json.dumps(spec, sort_keys=True)):
+        h.update(part.encode())
+        h.update(b"\0")
+    for name, tensor in joint.state_dict().items():
+        h.update(name.encode())
+        h.update(str(tensor.dtype).encode())
+        h.update(str(tuple(tensor.shape)).encode())
+        h.update(tensor.detach().contiguous().numpy().tobytes())
+    return h.hexdigest()[:32]
+
+
+def export_onnx(joint: torch.nn.Module, example: tuple[torch.Tensor, ...]) -> bytes:
+    """The ONNX graph of ``joint`` (in eval mode) at the shapes of ``example`` (its
+    inputs flattened: the four of :class:`PredictorInputs`, then ``u`` and ``eps``)."""
+    buf = io.BytesIO()
+    with torch.no_grad(), warnings.catch_warnings():
+        # torch 2.13 deprecates the TorchScript-based exporter; the dynamo one needs
+        # onnxscript and gives the same graph here
+        warnings.simplefilter("ignore")
+        torch.onnx.export(_Flat(joint).eval(), example, buf, dynamo=False,
+                          opset_version=_OPSET, input_names=list(INPUT_NAMES),
+                          output_names=list(OUTPUT_NAMES))
+    return buf.getvalue()
+
+
+class OnnxJoint:
+    """``joint(inputs, u, eps)`` through ONNX Runtime: the same call and outputs (torch
+    tensors) as the torch module it was exported from.
+
+    Args:
+        joint: the module (eval mode).
+        example: its inputs, flattened (see :func:`export_onnx`), of the shapes it will
+            be called with (batch 1 online).
+        spec: the model's spec as a dict (part of the cache key).
+        cache: the folder of exported graphs; None is ``cache_root()/models``.
+    """
+
+    def __init__(self, joint: torch.nn.Module, example: tuple[torch.Tensor, ...],
+                 spec: dict[str, Any], cache: Path | None = None) -> None:
+        import onnxruntime as ort
+
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = 1
+        options.inter_op_num_threads = 1
+        options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        options.log_severity_level = 3  # errors only
+        folder = cache if cache is not None else cache_root() / "models"
+        path = folder / f"{_key(joint, spec)}.onnx"
+
+        def session(graph: bytes) -> Any:
+            return ort.InferenceSession(graph, options, providers=["CPUExecutionProvider"])
+
+        self._session = _cached(path, lambda: export_onnx(joint, example), session)
+        self._names = list(OUTPUT_NAMES)
+
+    def __call__(self, inputs: PredictorInputs, u: torch.Tensor, eps: torch.Tensor
+                 ) -> tuple[torch.Tensor, ...]:
+        feeds = {name: np.ascontiguousarray(t.numpy()) for name, t in
+                 zip(INPUT_NAMES, (*inputs, u, eps), strict=True)}
+        return tuple(torch.from_numpy(o) for o in self._session.run(self._names, feeds))
+
+
+def _cached(path: Path, export: Callable[[], bytes], session: Callable[[bytes], Any]) -> Any:
+    """A session of the graph cached at ``path``; exported (and cached) when the file is
+    missing or unreadable. A cache that cannot be written is skipped, not an error."""
+    if path.is_file():
+        try:
+            return session(path.read_bytes())
+        except Exception:  # noqa: BLE001 - a truncated or foreign file: export again
+            pass
+    graph = export()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_atomic(path, graph)
+    except OSError:
+        pass
+    return session(graph)
