@@ -73,11 +73,11 @@ def export_onnx(joint: torch.nn.Module, example: tuple[torch.Tensor, ...]) -> by
     inputs flattened: the four of :class:`PredictorInputs`, then ``u`` and ``eps``)."""
     buf = io.BytesIO()
     with torch.no_grad(), warnings.catch_warnings():
-        # torch 2.13 deprecates the TorchScript-based exporter; the dynamo one needs
-        # onnxscript and gives the same graph here
+        # torch 2.13 deprecates the TorchScript-based exporter; the dynamo-based one
+        # needs onnxscript as well. A file-like target is documented, but not typed.
         warnings.simplefilter("ignore")
-        torch.onnx.export(_Flat(joint).eval(), example, buf, dynamo=False,
-                          opset_version=_OPSET, input_names=list(INPUT_NAMES),
+        torch.onnx.export(_Flat(joint).eval(), example, buf,  # type: ignore[arg-type]
+                          dynamo=False, opset_version=_OPSET, input_names=list(INPUT_NAMES),
                           output_names=list(OUTPUT_NAMES))
     return buf.getvalue()
 
@@ -125,7 +125,7 @@ def _cached(path: Path, export: Callable[[], bytes], session: Callable[[bytes], 
     if path.is_file():
         try:
             return session(path.read_bytes())
-        except Exception:  # noqa: BLE001 - a truncated or foreign file: export again
+        except Exception:  # a truncated or foreign file: export again
             pass
     graph = export()
     try:
