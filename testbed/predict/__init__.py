@@ -7,6 +7,7 @@ from testbed.predict.arbiter import (
     UNCERTAIN_THRESHOLD_M,
     ArbiterChoice,
     choose_experts,
+    choose_from_errors,
     combine_trajectories,
     error_curves,
 )
@@ -60,6 +61,7 @@ __all__ = [
     "PredictorInputs",
     "VariationalPredictor",
     "choose_experts",
+    "choose_from_errors",
     "combine_trajectories",
     "component_std",
     "confidence_loss",

@@ -82,9 +82,16 @@ def choose_experts(coeffs: npt.ArrayLike, horizons_s: npt.ArrayLike,
     Returns:
         The choice, with fields shaped [H] or [B, H].
     """
+    return choose_from_errors(error_curves(coeffs, horizons_s), threshold_m)
+
+
+def choose_from_errors(errors: npt.ArrayLike, threshold_m: float = UNCERTAIN_THRESHOLD_M
+                       ) -> ArbiterChoice:
+    """Best expert per horizon from estimated errors [H, E] or [B, H, E] (as
+    :func:`error_curves` gives them)."""
     if not threshold_m > 0.0:
         raise ValueError(f"threshold_m must be > 0, got {threshold_m}")
-    err = error_curves(coeffs, horizons_s)  # [..., H, E]
+    err = np.asarray(errors, dtype=np.float64)
     err = np.where(np.isnan(err), np.inf, err)
     index = np.argmin(err, axis=-1).astype(np.int64)  # first minimum: lowest index wins ties
     best = np.take_along_axis(err, index[..., None], axis=-1)[..., 0]

@@ -34,7 +34,7 @@ import torch
 
 from testbed.datatypes import Prediction, SensorFrame
 from testbed.errors import InputError
-from testbed.predict.arbiter import UNCERTAIN_THRESHOLD_M, choose_experts
+from testbed.predict.arbiter import UNCERTAIN_THRESHOLD_M, choose_from_errors
 from testbed.predict.basis import PolynomialBasis
 from testbed.predict.batch import CAMERAS, PredictorInputs
 from testbed.predict.mixture import component_std, mixture_moments, positive_weights
@@ -236,11 +236,13 @@ class TrajectoryModel:
         """Network inputs from arrays: past_coeffs [B, P], can [B, 2] (steering wheel
         angle, gas), imu [B, 2] (yaw rate, speed), images [B, 3, H, W, 3] uint8 RGB.
         NaN in can/imu is replaced by the predictor's training mean of that feature."""
-        can_t = torch.as_tensor(np.asarray(can, dtype=np.float32))
-        imu_t = torch.as_tensor(np.asarray(imu, dtype=np.float32))
         bb = self.predictor.backbone
-        can_t = torch.where(torch.isnan(can_t), bb.norm_can.mean.float(), can_t)
-        imu_t = torch.where(torch.isnan(imu_t), bb.norm_imu.mean.float(), imu_t)
+        can_a, imu_a = np.array(can, dtype=np.float32), np.array(imu, dtype=np.float32)  # copies
+        for a, norm in ((can_a, bb.norm_can), (imu_a, bb.norm_imu)):
+            missing = np.isnan(a)
+            if missing.any():
+                a[...] = np.where(missing, norm.mean.float().numpy(), a)
+        can_t, imu_t = torch.from_numpy(can_a), torch.from_numpy(imu_a)
         imgs = resize_images(np.asarray(images, dtype=np.uint8), self.spec.image_size)
         img_t = torch.from_numpy(np.ascontiguousarray(imgs)).permute(0, 1, 4, 2, 3)  # [B,3,C,H,W]
         return PredictorInputs(torch.as_tensor(np.asarray(past_coeffs, dtype=np.float32)),
@@ -359,8 +361,8 @@ class TrajectoryModel:
         speed = speed if math.isfinite(speed) else 0.0
         odo_xy = self.odometry([speed], [yaw])[0]  # [H, 2]
         coeffs = est[0].double().numpy()  # [E, 3]
-        choice = choose_experts(coeffs, self.spec.horizons_s, self.spec.threshold_m)
-        errors = np.maximum(coeffs @ self._powers, 0.0)  # [E, H], as the arbiter's curves
+        errors = np.maximum(coeffs @ self._powers, 0.0)  # [E, H]: error_curves, transposed
+        choice = choose_from_errors(errors.T, self.spec.threshold_m)
         return Prediction(frame.time_s, self.spec.horizons_s, EXPERTS,
                           np.stack([var_xy, odo_xy]), samples.double().numpy(), errors,
                           choice.expert_index, choice.uncertain)
