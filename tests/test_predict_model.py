@@ -141,3 +141,20 @@ def test_reseed_makes_samples_repeatable(model: TrajectoryModel) -> None:
     for x, y in zip(a, b, strict=True):
         np.testing.assert_array_equal(x, y)
     assert not np.array_equal(a[0], a[1])  # the stream moves on within an episode
+
+
+@pytest.mark.parametrize(("shape", "size"), [((2, 3, 96, 128, 3), (32, 24)),
+                                             ((1, 3, 96, 128, 3), (64, 48)),
+                                             ((3, 96, 128, 3), (40, 30)),
+                                             ((2, 3, 100, 130, 3), (32, 24))])
+def test_resize_images_equals_one_resize_per_image(shape: tuple[int, ...],
+                                                   size: tuple[int, int]) -> None:
+    import cv2
+
+    from testbed.predict.model import resize_images
+
+    x = np.random.default_rng(0).integers(0, 256, shape, dtype=np.uint8)
+    flat = x.reshape(-1, *shape[-3:])
+    each = np.stack([cv2.resize(im, size, interpolation=cv2.INTER_AREA) for im in flat])
+    np.testing.assert_array_equal(resize_images(x, size),
+                                  each.reshape(*shape[:-3], size[1], size[0], 3))

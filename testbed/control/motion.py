@@ -134,7 +134,7 @@ def sanitise_users(users: RoadUsers) -> tuple[np.ndarray, FloatArray, FloatArray
         (index [M] into users, xy [M, 2], heading [M], speed [M], length [M], width [M]).
     """
     # Beyond 1000 km is no position on any map (and squares overflow).
-    keep = np.nonzero(np.all(np.isfinite(users.xy_m) & (np.abs(users.xy_m) < 1e6), axis=1))[0]
+    keep = np.nonzero((np.isfinite(users.xy_m) & (np.abs(users.xy_m) < 1e6)).all(axis=1))[0]
     xy = users.xy_m[keep]
     heading = users.heading_rad[keep].copy()
     speed = users.speed_mps[keep].copy()

@@ -62,8 +62,8 @@ DEFAULT_RISK = RiskConfig()
 
 
 def _finite_prediction(p: Prediction | None) -> bool:
-    return p is not None and bool(np.all(np.isfinite(p.mean_xy)) and np.all(
-        np.isfinite(p.samples_xy)) and np.all(np.isfinite(p.error_m)) and np.all(p.error_m >= 0))
+    return p is not None and bool(np.isfinite(p.mean_xy).all() and np.isfinite(
+        p.samples_xy).all() and np.isfinite(p.error_m).all() and (p.error_m >= 0).all())
 
 
 def hold_rollout(world: WorldState, control: AppliedControl, horizons_s: FloatArray,
@@ -166,14 +166,14 @@ class RiskMonitor:
         if len(prediction.samples_xy) > 0:
             xy, heading = ego_path_map(world, prediction.samples_xy)
             hits = self._overlaps(world, fc, xy, heading)
-            p = float(np.mean(hits.any(axis=(1, 2))))
+            p = float(hits.any(axis=(1, 2)).mean())
         else:
             p, hits = self._spread_probability(world, fc, best_xy, best_heading, horizons, sigma)
         trusted = ~np.asarray(prediction.uncertain[: first + 1])
         # A predicted conflict counts from when both the predicted path and the held
         # input have run into it (the later of the two first overlaps).
         return Risk(world.time_s, p, p_hold, min(cv_ttc, max(path_ttc, hold_ttc)), hold_ttc,
-                    float(np.mean(trusted)), _worst(fc, hits), len(fc), True)
+                    float(trusted.mean()), _worst(fc, hits), len(fc), True)
 
     def _spread_probability(self, world: WorldState, fc: UserForecast, xy: FloatArray,
                             heading: FloatArray, horizons: FloatArray,
@@ -184,7 +184,7 @@ class RiskMonitor:
             spread = xy[None] + self._z[:, None, :] * sigma[None, :, None]  # [K, H, 2]
             hits = self._overlaps(world, fc, spread,
                                   np.broadcast_to(heading, spread.shape[:2]))
-        return float(np.mean(hits.any(axis=(1, 2)))), hits
+        return float(hits.any(axis=(1, 2)).mean()), hits
 
     def _cv_ttc(self, world: WorldState) -> float:
         _, xy, heading, speed, length, width = sanitise_users(world.others)
@@ -222,7 +222,7 @@ def overlaps(xy: FloatArray, heading: FloatArray, length: float, width: float,
     hi = xy.max(axis=0) + r
     u = users_xy[:, :h]  # [M, H, 2]
     ru = r_users[:, None, None]
-    near = np.all((u + ru >= lo[None]) & (u - ru <= hi[None]), axis=-1)  # [M, H]
+    near = ((u + ru >= lo[None]) & (u - ru <= hi[None])).all(axis=-1)  # [M, H]
     mi, hi_idx = np.nonzero(near)
     if len(mi) == 0:
         return out
@@ -248,7 +248,7 @@ def _followers(world: WorldState, xy: FloatArray, heading: FloatArray) -> np.nda
 def _confidence(prediction: Prediction | None, n: int) -> float:
     if prediction is None:
         return 0.0
-    return float(np.mean(~np.asarray(prediction.uncertain[:n])))
+    return float((~np.asarray(prediction.uncertain[:n])).mean())
 
 
 def _worst(fc: UserForecast, hits: np.ndarray) -> str:

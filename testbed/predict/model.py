@@ -142,7 +142,13 @@ def resize_images(images: npt.NDArray[np.uint8], size: tuple[int, int]) -> npt.N
     if (w, h) == size:
         return images
     flat = images.reshape(-1, h, w, 3)
-    out = np.stack([cv2.resize(im, size, interpolation=cv2.INTER_AREA) for im in flat])
+    if h % size[1] == 0 and w % size[0] == 0:
+        # whole blocks: area averaging never mixes two images stacked one above the
+        # other, so one call does them all (the same pixels, a third of the calls)
+        out = cv2.resize(np.ascontiguousarray(flat).reshape(-1, w, 3),
+                         (size[0], len(flat) * size[1]), interpolation=cv2.INTER_AREA)
+    else:
+        out = np.stack([cv2.resize(im, size, interpolation=cv2.INTER_AREA) for im in flat])
     return np.asarray(out, dtype=np.uint8).reshape(*images.shape[:-3], size[1], size[0], 3)
 
 

@@ -31,10 +31,10 @@ def _sinc(a: FloatArray) -> FloatArray:
 
 
 def _finite_1d(values: npt.ArrayLike, name: str) -> FloatArray:
-    arr = np.atleast_1d(np.asarray(values, dtype=np.float64))
+    arr = np.array(values, dtype=np.float64, ndmin=1, copy=None)
     if arr.ndim != 1:
         raise ValueError(f"{name}: expected a scalar or shape [N], got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ValueError(f"{name} must be finite (got NaN or inf)")
     return arr
 
@@ -57,16 +57,19 @@ def ctrv_positions(speed_mps: npt.ArrayLike, yaw_rate_radps: npt.ArrayLike,
     v = _finite_1d(speed_mps, "speed_mps")  # [B]
     w = _finite_1d(yaw_rate_radps, "yaw_rate_radps")  # [B]
     t = _finite_1d(times_s, "times_s")  # [T]
-    try:
-        v, w = np.broadcast_arrays(v, w)
-    except ValueError as exc:
-        raise ValueError(f"speed_mps {v.shape} and yaw_rate_radps {w.shape} do not"
-                         " broadcast") from exc
-    angle = w[:, None] * t[None, :]  # [B, T]
-    arc = v[:, None] * t[None, :]  # [B, T] distance travelled along the arc
-    x = arc * _sinc(angle)
-    y = arc * np.sin(0.5 * angle) * _sinc(0.5 * angle)
-    return np.stack([x, y], axis=-1)  # [B, T, 2]
+    if v.shape != w.shape:
+        try:
+            v, w = np.broadcast_arrays(v, w)
+        except ValueError as exc:
+            raise ValueError(f"speed_mps {v.shape} and yaw_rate_radps {w.shape} do not"
+                             " broadcast") from exc
+    angle = np.multiply.outer(w, t)  # [B, T]
+    arc = np.multiply.outer(v, t)  # [B, T] distance travelled along the arc
+    half = 0.5 * angle
+    out = np.empty((*angle.shape, 2))
+    np.multiply(arc, _sinc(angle), out=out[..., 0])
+    np.multiply(arc * np.sin(half), _sinc(half), out=out[..., 1])
+    return out  # [B, T, 2]
 
 
 def ctrv_headings(yaw_rate_radps: npt.ArrayLike, times_s: npt.ArrayLike) -> FloatArray:
