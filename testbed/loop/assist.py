@@ -78,7 +78,8 @@ def make_copilot(setup: EpisodeSetup) -> CoPilot:
     # One intra-op thread: batch-1 inference gains nothing from more, and battery workers
     # run one episode per core (two threads each would fight over the cores).
     use_threads(1)
-    # InputError naming the file when it is bad; traced for batch-1 speed, seeded per episode
+    # InputError naming the file when it is bad; on ONNX Runtime for batch-1 speed (the
+    # export is cached across episodes); seeded per episode
     model = TrajectoryModel.load(path).compile().reseed(setup.seed)
     digest = hashlib.sha256(path.read_bytes()).hexdigest()[:12]
     return ParallelAutonomy(config=cfg, corridor=Corridor.from_route(setup.route),
