@@ -65,8 +65,9 @@ def run_predictor_bench(out: Path, model: Path | None = None, quick: bool = Fals
     md = (f"| predictions | mean [ms] | p50 [ms] | p99 [ms] |\n|---|---|---|---|\n"
           f"| {r['predictions']} | {r['mean_ms']:.3f} | {r['p50_ms']:.3f} | "
           f"{r['p99_ms']:.3f} |\n\nModel: {r['model']}; training time "
-          f"{r['train_s']} s. One core, batch 1, the networks on ONNX Runtime; 1-minute load average "
-          f"while measuring: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores.\n")
+          f"{r['train_s']} s. One core, batch 1, the networks on ONNX Runtime; 1-minute "
+          f"load average while measuring: {os.getloadavg()[0]:.2f} on {os.cpu_count()} "
+          "cores.\n")
     out.with_suffix(".md").write_text(md)
     print(md)
     return result

@@ -21,6 +21,7 @@ import io
 import json
 import warnings
 from collections.abc import Callable
+from importlib.metadata import version
 from pathlib import Path
 from typing import Any
 
@@ -53,10 +54,10 @@ class _Flat(torch.nn.Module):
 
 
 def _key(joint: torch.nn.Module, spec: dict[str, Any]) -> str:
-    import onnx
-
     h = hashlib.sha256()
-    for part in (_EXPORT_FORMAT, str(_OPSET), torch.__version__, onnx.__version__,
+    # the exporter's version from the package metadata: importing onnx takes about 1 s,
+    # and only an export needs it
+    for part in (_EXPORT_FORMAT, str(_OPSET), torch.__version__, version("onnx"),
                  json.dumps(spec, sort_keys=True)):
         h.update(part.encode())
         h.update(b"\0")
