@@ -31,6 +31,7 @@ from multiprocessing.connection import Connection, wait
 from pathlib import Path
 from typing import Any, Protocol
 
+from testbed.battery.preload import preload_for_workers
 from testbed.battery.spec import EpisodeJob
 from testbed.errors import report_crashes_to
 from testbed.scenario import Backend, Mode
@@ -220,11 +221,14 @@ class LocalExecutor:
         self.workers = workers
         self.fn = fn
         methods = mp.get_all_start_methods()
-        # fork: a worker starts in milliseconds with the parent's imports; the parent runs
-        # no simulation and holds no threads that matter (libsumo is never started here).
+        # fork: a worker starts in milliseconds with the parent's imports (``run`` preloads
+        # what an episode imports); the parent runs no simulation and holds no threads
+        # that matter (libsumo is imported, never started, here).
         self._ctx: Any = mp.get_context("fork" if "fork" in methods else "spawn")
 
     def run(self, units: Sequence[Unit]) -> Iterator[tuple[Unit, dict[str, Any]]]:
+        if units and self._ctx.get_start_method() == "fork":
+            preload_for_workers()
         pending = list(reversed(units))
         running: dict[Any, _Running] = {}
         with tempfile.TemporaryDirectory(prefix="testbed-workers-") as tmp:

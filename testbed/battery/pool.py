@@ -14,6 +14,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, TypeVar
 
+from testbed.battery.preload import preload_for_workers
 from testbed.battery.progress import Progress
 from testbed.scenario import DriverConfig, load_scenario
 
@@ -71,6 +72,8 @@ def run_many(specs: Iterable[T], workers: int = 1, desc: str = "episodes",
     done = list(done)
     run: Callable[[Any], dict[str, object]] = fn or run_spec
     ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+    if specs:
+        preload_for_workers()  # the workers start with the parent's imports
     with ctx.Pool(max(1, workers), maxtasksperchild=1) as pool, \
             Progress(len(specs) + len(done), len(done), desc, _counts, done) as progress:
         for res in pool.imap_unordered(run, specs):
