@@ -1,7 +1,7 @@
 """What every episode imports, imported once in the parent before its workers are forked.
 
 Each episode runs in a fresh process (libsumo: one simulation per process), and a fresh
-process used to import torch, ONNX Runtime, CasADi, libsumo, highway-env and our loop
+process used to load torch, ONNX Runtime, CasADi, libsumo, highway-env and our loop
 on its own: about 4 s a worker on this machine, against 3 s for a 40 s assisted episode's
 ticks. Forked from a parent that has imported them, a worker starts with them loaded
 (copy-on-write pages). Only imports: nothing is started or computed here (no simulation,
