@@ -83,3 +83,16 @@ def test_samples_spread_as_the_components_std() -> None:
     np.testing.assert_allclose(samples.numpy().mean(0), mean_xy,
                                atol=4 * expected_std.max() / np.sqrt(n) + 1e-6)
     np.testing.assert_allclose(samples.numpy().std(0), expected_std, rtol=0.1)
+
+
+def test_a_model_drawing_no_samples_compiles(tmp_path: Path,
+                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    # ONNX Runtime cannot take zero-sized inputs; the runtime feeds one sample and drops it
+    monkeypatch.setenv("TESTBED_CACHE", str(tmp_path))
+    torch.manual_seed(0)
+    model = TrajectoryModel(replace(ModelSpec(), samples=0)).eval()
+    eager = model.predict(frame())
+    online = model.compile().predict(frame())
+    assert eager.samples_xy.shape == online.samples_xy.shape == (0, 30, 2)
+    np.testing.assert_allclose(online.mean_xy, eager.mean_xy, atol=1e-5)
+    np.testing.assert_allclose(online.error_m, eager.error_m, atol=1e-5)

@@ -190,8 +190,9 @@ class _Joint(torch.nn.Module):
         cdf = torch.cumsum(w[0], dim=0)[:-1]  # [K - 1]
         k = (u[:, None] >= cdf[None, :]).sum(dim=1)  # [S]
         draws = means[0, k] + component_std(log_std)[0, k] * eps  # [S, D]
+        # the basis size is spelled out: with S = 0 a -1 in the reshape is ambiguous
         samples = torch.einsum("hk,skd->shd", self.future_matrix,
-                               draws.reshape(draws.shape[0], -1, 2))  # [S, H, 2]
+                               draws.reshape(draws.shape[0], means.shape[-1] // 2, 2))
         return mean_xy, samples, coeffs
 
 

@@ -32,7 +32,7 @@ from testbed.fileio import cache_root, write_atomic
 from testbed.predict.batch import PredictorInputs
 
 #: bump when the exported graph changes for the same weights (inputs, outputs, opset)
-_EXPORT_FORMAT = "testbed-joint-onnx-2"
+_EXPORT_FORMAT = "testbed-joint-onnx-3"
 _OPSET = 17
 INPUT_NAMES = ("past", "can", "imu", "images", "u", "eps")
 OUTPUT_NAMES = ("mean_xy", "samples", "error_coeffs")
@@ -106,6 +106,13 @@ class OnnxJoint:
         options.log_severity_level = 3  # errors only
         folder = cache if cache is not None else cache_root() / "models"
         path = folder / f"{_key(joint, spec)}.onnx"
+        # ONNX Runtime dies (SIGFPE) on zero-sized inputs: a model drawing no samples is
+        # exported and fed with one zero sample, which __call__ drops again
+        *_, u, eps = example
+        self._no_samples = len(u) == 0
+        if self._no_samples:
+            self._one = (torch.zeros(1), torch.zeros(1, eps.shape[1]))
+            example = (*example[:4], *self._one)
 
         def session(graph: bytes) -> Any:
             return ort.InferenceSession(graph, options, providers=["CPUExecutionProvider"])
@@ -115,9 +122,13 @@ class OnnxJoint:
 
     def __call__(self, inputs: PredictorInputs, u: torch.Tensor, eps: torch.Tensor
                  ) -> tuple[torch.Tensor, ...]:
+        if self._no_samples:
+            u, eps = self._one
         feeds = {name: np.ascontiguousarray(t.numpy()) for name, t in
                  zip(INPUT_NAMES, (*inputs, u, eps), strict=True)}
-        return tuple(torch.from_numpy(o) for o in self._session.run(self._names, feeds))
+        mean_xy, samples, coeffs = (torch.from_numpy(o)
+                                    for o in self._session.run(self._names, feeds))
+        return mean_xy, samples[:0] if self._no_samples else samples, coeffs
 
 
 def _cached(path: Path, export: Callable[[], bytes], session: Callable[[bytes], Any]) -> Any:
