@@ -227,8 +227,8 @@ class LocalExecutor:
         self._ctx: Any = mp.get_context("fork" if "fork" in methods else "spawn")
 
     def run(self, units: Sequence[Unit]) -> Iterator[tuple[Unit, dict[str, Any]]]:
-        if units and self._ctx.get_start_method() == "fork":
-            preload_for_workers()
+        if units:
+            preload_for_workers()  # a no-op where workers are spawned, not forked
         pending = list(reversed(units))
         running: dict[Any, _Running] = {}
         with tempfile.TemporaryDirectory(prefix="testbed-workers-") as tmp:

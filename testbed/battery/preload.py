@@ -17,7 +17,7 @@ from __future__ import annotations
 import importlib
 import multiprocessing as mp
 
-#: the modules an episode's run imports that cost the most, cheapest first
+#: the modules an episode's run imports that cost the most (with what they bring in)
 MODULES = (
     "testbed.sim.sumo",  # libsumo
     "testbed.loop.episode",  # the loop, sensors, drivers, MCAP log
@@ -31,10 +31,9 @@ MODULES = (
 )
 
 
-def preload_for_workers() -> bool:
-    """Import :data:`MODULES` now, if workers will be forked; whether it did."""
+def preload_for_workers() -> None:
+    """Import :data:`MODULES` now, if workers will be forked."""
     if "fork" not in mp.get_all_start_methods():
-        return False
+        return
     for name in MODULES:
         importlib.import_module(name)
-    return True
