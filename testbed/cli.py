@@ -46,6 +46,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         # Both prepared (every input checked) before anything runs or is written.
         d_setup = prepare(Path(args.scenario), mode=Mode.DRIVER_ONLY, **common)
         a_setup = prepare(Path(args.scenario), mode=Mode.ASSISTED, model=model, **common)
+        from testbed.loop.assist import model_path
+
+        _gate_note(model_path(a_setup))
         out.mkdir(parents=True, exist_ok=True)
         rec = run_paired(d_setup, a_setup, out)
         for side in ("driver_only", "assisted"):
@@ -60,6 +63,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         return 0
     setup = prepare(Path(args.scenario), mode=Mode(args.mode) if args.mode else None,
                     model=model, **common)
+    if setup.mode is Mode.ASSISTED:
+        from testbed.loop.assist import model_path
+
+        _gate_note(model_path(setup))
     out.mkdir(parents=True, exist_ok=True)
     # The log is written while the episode runs: .episode.mcap.partial until it finished.
     result = run_episode(setup, log_path=out / "episode.mcap")
@@ -84,8 +91,9 @@ def _scenario_files(paths: list[str]) -> None:
             raise InputError(s, "", "scenario file not found")
 
 
-def _model_file(value: str | None) -> str | None:
-    """The ``--model`` file, resolved, once it has loaded (None without one)."""
+def _model_file(value: str | None, gate_note: bool = True) -> str | None:
+    """The ``--model`` file, resolved, once it has loaded (None without one); with
+    ``gate_note``, the user is told when the co-pilot's gate was not tuned for it."""
     if not value:
         return None
     from testbed.predict.model import TrajectoryModel
@@ -94,7 +102,16 @@ def _model_file(value: str | None) -> str | None:
     if not path.is_file():
         raise InputError("--model", "", f"model file not found: {path}")
     TrajectoryModel.load(path)  # a wrong or corrupt file: InputError naming it
+    _gate_note(path if gate_note else None)
     return str(path)
+
+
+def _gate_note(path: Path | None) -> None:
+    from testbed.loop.assist import untuned_gate_note
+
+    note = untuned_gate_note(path) if path is not None else None
+    if note:
+        print(note, file=sys.stderr)
 
 
 def _cmd_paired_eval(args: argparse.Namespace) -> int:
@@ -179,7 +196,7 @@ def _cmd_tune_gate(args: argparse.Namespace) -> int:
                          "need seeds >= 1, workers >= 1, seed-start >= 0, check >= 0")
     if not (math.isfinite(args.lead_min) and args.lead_min >= 0):
         raise InputError("--lead-min", str(args.lead_min), "must be a number >= 0")
-    model = _model_file(args.model)
+    model = _model_file(args.model, gate_note=False)  # tuning it
     result = tune_gate(args.scenarios, args.profile, args.seeds, args.workers, Path(args.out),
                        seed_start=args.seed_start, name=args.name, model=model,
                        lead_min_s=args.lead_min, resume=args.resume, check=args.check)

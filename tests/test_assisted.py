@@ -95,6 +95,33 @@ def test_gate_settings_keep_release_on_the_safe_side() -> None:
             AssistanceConfig(**bad)  # type: ignore[arg-type]
 
 
+def test_a_model_other_than_the_tuned_one_is_told_its_gate_was_not_tuned(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from testbed.loop.assist import untuned_gate_note
+    from testbed.predict.model import TrajectoryModel
+
+    shipped = Path(__file__).parents[1] / "results" / "models" / "default.pt"
+    # MODEL_GATE_TUNED_FOR must follow the shipped model: a retrained default.pt needs its
+    # gate tuned again (testbed tune-gate), and then the new digest written there
+    assert untuned_gate_note(shipped) is None
+    other = tmp_path / "retrained.pt"
+    TrajectoryModel().save(other)
+    note = untuned_gate_note(other)
+    assert note is not None
+    assert "retrained.pt" in note
+    assert "tune-gate" in note
+    # the commands that take a model say so on stderr, before anything runs (not
+    # tune-gate, which is what tunes one)
+    from testbed.cli import _model_file
+
+    assert _model_file(str(other)) == str(other.resolve())
+    assert "retrained.pt is not the model the co-pilot's gate was tuned for" in \
+        capsys.readouterr().err
+    _model_file(str(other), gate_note=False)
+    _model_file(str(shipped))
+    assert capsys.readouterr().err == ""
+
+
 @pytest.fixture(scope="module")
 def assisted_runs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """The same assisted episode twice, each in its own process."""

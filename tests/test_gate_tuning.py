@@ -11,6 +11,7 @@ import pytest
 import yaml
 
 import testbed.battery.gate_tuning as tuning
+import testbed.battery.shadow as records
 from testbed.battery.paired import SHADOW, PairedJob, run_job
 from testbed.cli import main
 from testbed.control.gate import DEFAULT_GATE, Gate, GateConfig
@@ -55,7 +56,7 @@ def test_shadow_episode_is_the_driver_only_episode(
         assert shadow[k] == alone[k], k
     trace = shadow["trace"]
     assert isinstance(trace, dict)
-    assert set(trace) == set(tuning.TRACE_FIELDS)
+    assert set(trace) == set(records.TRACE_FIELDS)
     assert len(trace["time_s"]) > 100
 
 
@@ -64,7 +65,7 @@ def test_replay_gives_the_closed_loop_first_intervention(
     shadow, assisted = episodes[SHADOW], episodes["assisted"]
     first = assisted["first_intervention_s"]
     assert first is not None  # the case is only a test when the co-pilot acts
-    ticks = tuning.risks(shadow)
+    ticks = records.risks(shadow)
     assert tuning.first_intervention(ticks, DEFAULT_GATE) == first
     assert shadow["default_first_intervention_s"] == first
     # A gate that waits longer than the episode never intervenes.

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import multiprocessing as mp
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -11,6 +13,7 @@ import torch
 
 from testbed.predict.mixture import positive_weights
 from testbed.predict.model import ModelSpec, TrajectoryModel
+from testbed.predict.runtime import _cached
 from tests.test_predict_model import frame
 
 
@@ -43,6 +46,40 @@ def test_export_is_cached_and_a_broken_cache_file_is_replaced(
         next(model.predictor.parameters()).add_(1.0)
     model.compile()
     assert len(list((tmp_path / "models").glob("*.onnx"))) == 2
+
+
+def _export_slowly(path: Path, log: Path) -> bytes:
+    """A cached session's bytes; an export takes 0.5 s and is written down in ``log``."""
+    def export() -> bytes:
+        with log.open("a") as fh:
+            fh.write("export\n")
+        time.sleep(0.5)
+        return b"graph"
+
+    out: bytes = _cached(path, export, lambda graph: graph)
+    return out
+
+
+def test_workers_starting_together_export_once(tmp_path: Path,
+                                               capfd: pytest.CaptureFixture[str]) -> None:
+    path, log = tmp_path / "models" / "m.onnx", tmp_path / "exports.log"
+    ctx = mp.get_context("fork")
+    procs = [ctx.Process(target=_export_slowly, args=(path, log)) for _ in range(3)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(30)
+        assert p.exitcode == 0
+    assert log.read_text().splitlines() == ["export"]  # the others waited, then read it
+    assert path.read_bytes() == b"graph"
+    # what the user is told, once: why the first episode takes longer, and where it went
+    err = capfd.readouterr().err
+    assert err.count("exporting the predictor for ONNX Runtime") == 1
+    assert str(path.parent) in err
+    # a cache that cannot be made (a file where the folder should be) still gives a session
+    blocked = tmp_path / "file"
+    blocked.write_text("")
+    assert _export_slowly(blocked / "models" / "m.onnx", log) == b"graph"
 
 
 def test_sampler_picks_each_component_by_its_cumulative_weight() -> None:

@@ -40,7 +40,6 @@ import contextlib
 import dataclasses
 import itertools
 import json
-import math
 import multiprocessing as mp
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -50,15 +49,11 @@ from typing import Any
 from testbed.battery.calibrate import wilson
 from testbed.battery.paired import SHADOW, PairedJob, job_key, run_job, run_journalled
 from testbed.battery.progress import Progress
+from testbed.battery.shadow import EPISODE_FIELDS, risks
 from testbed.control.gate import DEFAULT_GATE, MODEL_GATE, Gate, GateConfig, with_onset
-from testbed.datatypes import Decision, GateAction, Risk
+from testbed.datatypes import GateAction, Risk
 from testbed.errors import InputError, SimulationError
 from testbed.fileio import write_atomic
-from testbed.loop.episode import EpisodeResult
-
-#: Per-tick risk fields kept from a shadow episode (columns of ``trace``).
-TRACE_FIELDS = ("time_s", "p_collision", "p_collision_hold", "min_ttc_s", "hold_ttc_s",
-                "confidence", "prediction_valid")
 
 #: The settings tried (each combination), by ``GateConfig`` field.
 GRID: dict[str, tuple[Any, ...]] = {
@@ -68,55 +63,6 @@ GRID: dict[str, tuple[Any, ...]] = {
     "min_confidence": (0.8, 0.9, 0.95),
     "onset_ticks": (1, 2, 3),
 }
-
-#: Summary fields of the driver-only episode kept in a shadow record.
-_EPISODE_FIELDS = ("scenario", "seed", "driver_profile", "intersection", "manoeuvre",
-                   "outcome", "collision", "hazardous", "min_ttc_s", "duration_s")
-
-
-def _number(v: float) -> float | None:
-    """JSON-safe: inf (no conflict) as None, NaN as the string 'nan'."""
-    if math.isnan(v):
-        return "nan"  # type: ignore[return-value]
-    return None if math.isinf(v) else v
-
-
-def _float(v: object) -> float:
-    if v is None:
-        return math.inf
-    return math.nan if v == "nan" else float(v)  # type: ignore[arg-type]
-
-
-def shadow_record(result: EpisodeResult, decisions: Sequence[Decision]) -> dict[str, Any]:
-    """The driver-only summary of a shadow episode, its critical moment (``critical_s``:
-    the collision, else the tick of the smallest finite time-to-collision, else None) and
-    the per-tick risk (``trace``: a list per field of ``TRACE_FIELDS``)."""
-    s = result.summary
-    critical: float | None = None
-    if s.get("collision"):
-        critical = float(s["duration_s"])  # type: ignore[arg-type]
-    else:
-        finite = [(t.ttc_s, t.time_s) for t in result.ticks if math.isfinite(t.ttc_s)]
-        critical = min(finite)[1] if finite else None
-    cols: dict[str, list[Any]] = {f: [] for f in TRACE_FIELDS}
-    for d in decisions:
-        r = d.risk
-        for f, v in zip(TRACE_FIELDS, (r.time_s, r.p_collision, r.p_collision_hold,
-                                       r.min_ttc_s, r.hold_ttc_s, r.confidence,
-                                       float(r.prediction_valid)), strict=True):
-            cols[f].append(_number(float(v)))
-    return {**{k: s.get(k) for k in _EPISODE_FIELDS}, "critical_s": critical,
-            "default_first_intervention_s": s.get("first_intervention_s"), "trace": cols}
-
-
-def risks(record: dict[str, Any]) -> list[Risk]:
-    """The per-tick risk estimates of a shadow record, as the gate saw them."""
-    c = record["trace"]
-    return [Risk(_float(t), _float(p), _float(ph), _float(ttc), _float(hold), _float(conf),
-                 "", 0, bool(valid))
-            for t, p, ph, ttc, hold, conf, valid in zip(*(c[f] for f in TRACE_FIELDS),
-                                                        strict=True)]
-
 
 def first_intervention(ticks: Sequence[Risk], config: GateConfig) -> float | None:
     """The time of the first INTERVENE the gate ``config`` gives over ``ticks`` (None)."""
@@ -297,7 +243,7 @@ def tune_gate(scenarios: list[str], profile: str, seeds: int, workers: int, out:
         "frontier": front, "checked": checked,
         "failures": [{k: f.get(k) for k in ("scenario_file", "seed", "error")}
                      for f in failures],
-        "episodes_detail": [{k: r[k] for k in (*_EPISODE_FIELDS, "critical_s",
+        "episodes_detail": [{k: r[k] for k in (*EPISODE_FIELDS, "critical_s",
                                                 "default_first_intervention_s")}
                             for r in records]}
     out.mkdir(parents=True, exist_ok=True)

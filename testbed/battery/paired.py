@@ -80,7 +80,7 @@ def run_job(job: PairedJob) -> dict[str, object]:
             copilot.shadow = True  # type: ignore[attr-defined]
         result = run_episode(setup, copilot)
         if shadow:
-            from testbed.battery.gate_tuning import shadow_record
+            from testbed.battery.shadow import shadow_record
 
             return {**shadow_record(result, copilot.decisions),  # type: ignore[attr-defined]
                     "scenario_file": job.scenario, "mode": SHADOW, "failed": False}

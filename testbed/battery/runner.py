@@ -95,6 +95,11 @@ def _check_model(model: Path | None, source: str) -> None:
     from testbed.predict.model import TrajectoryModel
 
     TrajectoryModel.load(model)  # InputError naming the file: wrong version, corrupt
+    from testbed.loop.assist import untuned_gate_note
+
+    note = untuned_gate_note(model)
+    if note:
+        print(note, file=sys.stderr)
 
 
 def units_of(battery: Battery, jobs: list[EpisodeJob], out: Path, model: Path | None,

@@ -98,6 +98,9 @@ DEFAULT_GATE = GateConfig()
 #: react in a left turn at 8 m/s across one at 10 m/s (tests/control_cases.py); SUMO's
 #: traffic reacts to the ego, and the closed-loop figures count on that.
 MODEL_GATE = dataclasses.replace(DEFAULT_GATE, p_within_ttc_s=1.0)
+#: SHA-256 of the model file ``MODEL_GATE`` was tuned for (``results/models/default.pt``):
+#: another model gets a notice that the gate was not tuned for it (``loop.assist``).
+MODEL_GATE_TUNED_FOR = "40dac96a11e6d1d0f7c6d770553e1439c88a663a814dbee5dbb56094b6daa01d"
 
 
 @dataclass

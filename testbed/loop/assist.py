@@ -46,6 +46,20 @@ def model_path(setup: EpisodeSetup) -> Path | None:
     return None if m is None else (setup.scenario.base_dir / m).resolve()
 
 
+def untuned_gate_note(path: Path) -> str | None:
+    """A line telling the user that model file ``path`` is not the model whose gate was
+    tuned (``MODEL_GATE``, see ``MODEL_GATE_TUNED_FOR``), or None when it is: the gate's
+    settings that a scenario's ``assistance`` leaves unset come from that tuning all the
+    same, and a retrained model's nuisance and prevented rates can differ a lot."""
+    from testbed.control.gate import MODEL_GATE_TUNED_FOR
+
+    if hashlib.sha256(path.read_bytes()).hexdigest() == MODEL_GATE_TUNED_FOR:
+        return None
+    return (f"note: {path.name} is not the model the co-pilot's gate was tuned for (the "
+            "shipped results/models/default.pt); tune one for it with `testbed tune-gate "
+            "... --model` and set the result in the scenarios' assistance settings")
+
+
 def copilot_config(assistance: AssistanceConfig, tick_s: float, trained: bool = False
                    ) -> Any:
     """The ``CoPilotConfig`` of the scenario's assistance settings; ``trained``: for the

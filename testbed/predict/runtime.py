@@ -16,9 +16,11 @@ file that ONNX Runtime cannot read is exported again and replaced.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import json
+import sys
 import warnings
 from collections.abc import Callable
 from importlib.metadata import version
@@ -27,6 +29,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from filelock import FileLock
 
 from testbed.fileio import cache_root, write_atomic
 from testbed.predict.batch import PredictorInputs
@@ -133,16 +136,35 @@ class OnnxJoint:
 
 def _cached(path: Path, export: Callable[[], bytes], session: Callable[[bytes], Any]) -> Any:
     """A session of the graph cached at ``path``; exported (and cached) when the file is
-    missing or unreadable. A cache that cannot be written is skipped, not an error."""
-    if path.is_file():
-        try:
-            return session(path.read_bytes())
-        except Exception:  # a truncated or foreign file: export again
-            pass
-    graph = export()
+    missing or unreadable. A cache that cannot be written is skipped, not an error.
+
+    The export holds a lock file beside the cache, so that the workers of a battery that
+    start together on a new model wait for one export instead of each doing it."""
+    found = _session_of(path, session)
+    if found is not None:
+        return found
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        write_atomic(path, graph)
-    except OSError:
-        pass
+        lock: Any = FileLock(f"{path}.lock")
+    except OSError:  # a cache folder that cannot be made: export without it
+        lock = contextlib.nullcontext()
+    with lock:
+        found = _session_of(path, session)  # exported meanwhile by another process
+        if found is not None:
+            return found
+        print(f"testbed: exporting the predictor for ONNX Runtime (once per model, about "
+              f"2 s; cached in {path.parent})", file=sys.stderr, flush=True)
+        graph = export()
+        with contextlib.suppress(OSError):
+            write_atomic(path, graph)
     return session(graph)
+
+
+def _session_of(path: Path, session: Callable[[bytes], Any]) -> Any:
+    """A session of the cached file at ``path``, or None if there is none that loads."""
+    if not path.is_file():
+        return None
+    try:
+        return session(path.read_bytes())
+    except Exception:  # a truncated or foreign file: export again
+        return None

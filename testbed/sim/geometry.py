@@ -87,11 +87,15 @@ def time_to_collision(cx: float, cy: float, heading: float, speed: float, length
     vx = speeds * np.cos(headings) - evx
     vy = speeds * np.sin(headings) - evy
     rsum = 0.5 * np.hypot(lengths, widths) + 0.5 * math.hypot(length, width)
-    a = vx * vx + vy * vy
-    b = px * vx + py * vy
-    c = px * px + py * py - rsum * rsum
-    reach_in_time = (b < 0) & (b * b - a * c >= 0) & (-b - np.sqrt(np.maximum(b * b - a * c, 0))
-                                                       <= horizon_s * a)
+    # A user so far away (or so fast) that these squares overflow float64 (|x| > 1e154 m,
+    # a corrupt position) gets inf or NaN here and is no candidate: no warning for it.
+    with np.errstate(over="ignore", invalid="ignore"):
+        a = vx * vx + vy * vy
+        b = px * vx + py * vy
+        c = px * px + py * py - rsum * rsum
+        disc = b * b - a * c
+        reach_in_time = (b < 0) & (disc >= 0) & (-b - np.sqrt(np.maximum(disc, 0))
+                                                 <= horizon_s * a)
     candidates = np.nonzero((c <= 0) | reach_in_time)[0]
     best = math.inf
     hl0, hw0 = 0.5 * length, 0.5 * width

@@ -74,6 +74,9 @@ class SumoWorld(World):
         self._tmp: tempfile.TemporaryDirectory[str] | None = None
         self._time = 0.0
         self._types: dict[str, tuple[float, float, str]] = {}
+        # the last tick's road user ids and their (lengths, widths, kinds), read-only
+        self._dims_of: tuple[tuple[str, ...], tuple[np.ndarray, np.ndarray, tuple[str, ...]]] \
+            = ((), (_frozen([]), _frozen([]), ()))
         self._tls: tuple[str, ...] = ()
         self._running = False
         self._seg = 0
@@ -241,11 +244,16 @@ class SumoWorld(World):
     def _observe(self) -> WorldState:
         g = _GETTERS
         all_ids = g.id_list()
-        ids = [v for v in all_ids if v != EGO_ID]
+        ids = tuple(v for v in all_ids if v != EGO_ID)
         types = self._types
-        for vid in ids:
-            if vid not in types:
-                types[vid] = (g.length(vid), g.width(vid), g.type_id(vid))
+        if ids != self._dims_of[0]:  # someone arrived or departed (one tick in several)
+            for vid in ids:
+                if vid not in types:
+                    types[vid] = (g.length(vid), g.width(vid), g.type_id(vid))
+            dims = [types[v] for v in ids]
+            self._dims_of = (ids, (_frozen([d[0] for d in dims]), _frozen([d[1] for d in dims]),
+                                   tuple(d[2] for d in dims)))
+        length, width, kinds = self._dims_of[1]
         # One list comprehension per quantity, then numpy: per-vehicle Python work is
         # what costs here, not the getters themselves.
         n = len(ids)
@@ -256,24 +264,27 @@ class SumoWorld(World):
         signals = np.fromiter(map(g.signals, ids), dtype=np.int64, count=n)
         lanes = tuple(map(g.lane_id, ids))
         lane_pos = np.fromiter(map(g.lane_position, ids), dtype=np.float64, count=n)
-        dims = [types[v] for v in ids]
-        length = np.array([d[0] for d in dims], dtype=np.float64)
-        width = np.array([d[1] for d in dims], dtype=np.float64)
-        kinds = tuple(d[2] for d in dims)
         # SUMO: degrees clockwise from north, position at the front bumper.
-        heading = np.arctan2(np.cos(np.radians(angle)), np.sin(np.radians(angle)))
+        rad = np.radians(angle)
+        heading = np.arctan2(np.cos(rad), np.sin(rad))
         xy = front - 0.5 * length[:, None] * np.stack([np.cos(heading), np.sin(heading)], 1)
         for vid in libsumo.simulation.getArrivedIDList():
             types.pop(vid, None)
         for c in libsumo.simulation.getCollisions():
             if EGO_ID in (c.collider, c.victim):
                 self.sumo_collisions.append(c.victim if c.collider == EGO_ID else c.collider)
-        others = RoadUsers(tuple(ids), xy, heading, speed, accel, length, width, signals,
+        others = RoadUsers(ids, xy, heading, speed, accel, length, width, signals,
                            lanes, lane_pos, kinds)
         sig = tuple(TrafficSignal(t, libsumo.trafficlight.getRedYellowGreenState(t))
                     for t in self._tls)
         ego_lane = g.lane_id(EGO_ID) if len(ids) < len(all_ids) else ""
         return WorldState(self._time, self.ego, others, sig, ego_lane)
+
+
+def _frozen(values: list[float]) -> np.ndarray:
+    arr = np.array(values, dtype=np.float64)
+    arr.setflags(write=False)
+    return arr
 
 
 class _Getters:
