@@ -31,6 +31,9 @@ def test_bench_quick_writes_valid_json(tmp_path: Path) -> None:
                 assert stages[stage]["p99"] > 0, (name, stage)
         if "-cameras-" in name:
             assert stages["camera"]["p50"] > 0
+        spread = data["spread"][name]  # one quick seed: its figure is the median
+        assert spread["real_time_factor_by_seed"] == [data["real_time_factor"][name]]
+        assert spread["steal_s"] is None or spread["steal_s"] >= 0
     assert set(data["tick_ms"]) >= {"predictor", "risk", "camera", "mpc", "tick"}
     rows = {(r["solver"], r["N"], r["road_users"]) for r in data["mpc"]}
     assert {(n, k) for _, n, k in rows} == {(n, k) for n in (20, 30) for k in (1, 4, 8)}

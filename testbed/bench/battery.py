@@ -10,22 +10,11 @@ import time
 from pathlib import Path
 from typing import Any
 
-from testbed.bench.machine import machine
+from testbed.bench.machine import machine, steal_s
 from testbed.fileio import write_atomic
 
 DEFAULT_BATTERY = Path(__file__).resolve().parents[2] / "scenarios" / "batteries" / \
     "default.yaml"
-
-
-def _steal_s() -> float | None:
-    """CPU time the hypervisor gave to others while this VM's vCPUs wanted to run
-    (``steal`` in /proc/stat), seconds since boot; None where there is no such figure."""
-    try:
-        with open("/proc/stat") as fh:
-            fields = fh.readline().split()
-        return int(fields[8]) / os.sysconf("SC_CLK_TCK")
-    except (OSError, IndexError, ValueError):
-        return None
 
 
 def _spin(n: int) -> float:
@@ -45,13 +34,13 @@ def machine_ceiling(seconds: float = 30.0) -> dict[str, Any]:
     n = int(2e6)
     n = int(n * seconds / max(_spin(n), 1e-3))
     ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-    steal0 = _steal_s()
+    steal0 = steal_s()
     with ctx.Pool(1) as pool:
         alone = pool.apply(_spin, (n,))
-    steal1 = _steal_s()
+    steal1 = steal_s()
     with ctx.Pool(2) as pool:
         two = pool.map(_spin, [n, n])
-    steal2 = _steal_s()
+    steal2 = steal_s()
     return {"alone_s": round(alone, 2), "two_at_once_s": [round(t, 2) for t in two],
             "efficiency": round(alone / max(two), 4),
             "steal_s": None if steal0 is None or steal1 is None or steal2 is None else
@@ -83,14 +72,14 @@ def battery_figures(battery: Path | None = None, quick: bool = False) -> dict[st
     with tempfile.TemporaryDirectory(prefix="testbed-bench-battery-") as tmp:
         for workers in (1, 2):
             load = os.getloadavg()[0]
-            steal0 = _steal_s()
+            steal0 = steal_s()
             cpu0 = resource.getrusage(resource.RUSAGE_CHILDREN)
             t0 = time.perf_counter()
             res = run_battery(battery, Path(tmp) / f"w{workers}", workers=workers,
                               only=only, report=False)
             wall = time.perf_counter() - t0
             cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)
-            steal1 = _steal_s()
+            steal1 = steal_s()
             cpu = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
             steal = None if steal0 is None or steal1 is None else round(steal1 - steal0, 1)
             runs[str(workers)] = {

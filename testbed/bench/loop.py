@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from testbed.bench.machine import steal_s
 from testbed.scenario import LIBRARY_DIR, Scenario, load_scenario
 
 BENCH_DIR = LIBRARY_DIR.parent / "bench"
@@ -167,7 +168,10 @@ def loop_figures(quick: bool = False, model: Path | None = None,
     ``real_time_factor_without_log`` (the same ticks less the log stage: the loop as the
     gymnasium environments run it), ``road_users``, ``tick_ms_by_config`` (stage ->
     p50/p99/mean per configuration, median over seeds), ``ratio_to_raw`` and
-    ``ratio_to_raw_without_log``, ``reference``, ``peak_rss_mb`` and ``mpc_solves``.
+    ``ratio_to_raw_without_log``, ``reference``, ``peak_rss_mb``, ``mpc_solves`` and
+    ``spread`` (each seed's real-time factor, and the hypervisor's steal time over both
+    vCPUs while the configuration ran, including the raw reference runs beside it: how
+    far the machine was from itself during the figure).
     ``progress(name)`` is called before each configuration."""
     seeds = [0] if quick else [0, 1]
     duration = 4.0 if quick else 40.0
@@ -177,7 +181,8 @@ def loop_figures(quick: bool = False, model: Path | None = None,
                            "road_users": {}, "tick_ms_by_config": {},
                            "ratio_to_raw": {}, "ratio_to_raw_without_log": {},
                            "reference": {}, "peak_rss_mb": {},
-                           "mpc_solves": {}, "omitted": {"highway-*-100": HIGHWAY_100_OMITTED},
+                           "mpc_solves": {}, "spread": {},
+                           "omitted": {"highway-*-100": HIGHWAY_100_OMITTED},
                            "episodes": {"seeds": seeds, "duration_s": duration,
                                         "warmup_s": warmup or "the scenario's"}}
     for (backend, n), path in SCENARIOS.items():
@@ -189,6 +194,7 @@ def loop_figures(quick: bool = False, model: Path | None = None,
                 if progress is not None:
                     progress(name)
                 runs = []
+                steal0 = steal_s()
                 for seed in seeds:
                     runs.append(in_child(_closed_loop, (str(path), mode, cameras, seed,
                                                         duration, str(model), warmup)))
@@ -196,7 +202,12 @@ def loop_figures(quick: bool = False, model: Path | None = None,
                     if mode == "driver-only" and not cameras:  # interleaved with the loop's
                         raw_fn = _raw_sumo if backend == "sumo" else _raw_highway
                         raws.append(in_child(raw_fn, (str(path), seed, ticks, warmup)))
+                steal1 = steal_s()
                 out["real_time_factor"][name] = round(_median(runs, "real_time_factor"), 2)
+                out["spread"][name] = {
+                    "real_time_factor_by_seed": [round(r["real_time_factor"], 2) for r in runs],
+                    "steal_s": None if steal0 is None or steal1 is None else
+                    round(steal1 - steal0, 2)}
                 out["real_time_factor_without_log"][name] = round(
                     _median(runs, "real_time_factor_without_log"), 2)
                 out["road_users"][name] = round(_median(runs, "road_users"), 1)

@@ -28,3 +28,14 @@ def machine() -> dict[str, Any]:
             versions[pkg] = None
     return {"cpu": cpu, "cores": os.cpu_count(), "platform": platform.platform(),
             "load_average_1min_before": round(os.getloadavg()[0], 2), "versions": versions}
+
+
+def steal_s() -> float | None:
+    """CPU time the hypervisor gave to others while this VM's vCPUs wanted to run
+    (``steal`` in /proc/stat), seconds since boot; None where there is no such figure."""
+    try:
+        with open("/proc/stat") as fh:
+            fields = fh.readline().split()
+        return int(fields[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None

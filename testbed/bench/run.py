@@ -155,18 +155,25 @@ def summary_md(r: dict[str, Any]) -> str:
               f"{'-' if t['met'] is None else 'yes' if t['met'] else 'no'} |"
               for t in r["targets"]]
     lines += ["", "## Closed loop (one core)", "",
-              "| configuration | road users | real-time factor | without log | mean tick "
-              "[ms] | p99 tick [ms] | x raw simulator | without log | peak RSS [MB] |",
-              "|---|---|---|---|---|---|---|---|---|"]
+              "| configuration | road users | real-time factor | by seed | without log | mean "
+              "tick [ms] | p99 tick [ms] | x raw simulator | without log | peak RSS [MB] | "
+              "host steal [s] |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, rtf in r["real_time_factor"].items():
         t = r["tick_ms_by_config"][name]
-        lines.append(f"| {name} | {r['road_users'][name]:.0f} | {rtf:.1f}x | "
+        spread = r.get("spread", {}).get(name, {})
+        by_seed = ", ".join(f"{v:.1f}" for v in spread.get("real_time_factor_by_seed", []))
+        lines.append(f"| {name} | {r['road_users'][name]:.0f} | {rtf:.1f}x | {by_seed or '-'} | "
                      f"{r['real_time_factor_without_log'][name]:.1f}x | "
                      f"{t['tick_mean_ms']:.2f} | {t['tick']['p99']:.2f} | "
                      f"{r['ratio_to_raw'][name]:.2f} | "
                      f"{r['ratio_to_raw_without_log'][name]:.2f} | "
-                     f"{r['memory']['closed_loop_peak_rss_mb'][name]:.0f} |")
-    lines += ["", f"## Tick stages of {HEADLINE} [ms]", "", "| stage | p50 | p99 | mean |",
+                     f"{r['memory']['closed_loop_peak_rss_mb'][name]:.0f} | "
+                     f"{_f(spread.get('steal_s'), '.1f')} |")
+    lines += ["", "The real-time factor is the median over the seeds; host steal is the time "
+              "the hypervisor ran others while this machine's two vCPUs wanted to run, during "
+              "the configuration's runs (its raw reference included).",
+              "", f"## Tick stages of {HEADLINE} [ms]", "", "| stage | p50 | p99 | mean |",
               "|---|---|---|---|"]
     lines += [f"| {k} | {v['p50']:.3f} | {v['p99']:.3f} | {v['mean']:.3f} |"
               for k, v in r["tick_ms"].items()]
