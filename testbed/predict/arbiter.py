@@ -92,8 +92,10 @@ def choose_from_errors(errors: npt.ArrayLike, threshold_m: float = UNCERTAIN_THR
     if not threshold_m > 0.0:
         raise ValueError(f"threshold_m must be > 0, got {threshold_m}")
     err = np.asarray(errors, dtype=np.float64)
-    err = np.where(np.isnan(err), np.inf, err)
-    index = np.argmin(err, axis=-1).astype(np.int64)  # first minimum: lowest index wins ties
+    nan = np.isnan(err)
+    if nan.any():
+        err = np.where(nan, np.inf, err)
+    index = np.argmin(err, axis=-1).astype(np.int64, copy=False)  # ties: the lowest index
     best = np.take_along_axis(err, index[..., None], axis=-1)[..., 0]
     return ArbiterChoice(expert_index=index, estimate_m=best, uncertain=best >= threshold_m)
 

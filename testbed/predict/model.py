@@ -45,7 +45,7 @@ from testbed.predict.networks import (
     NetworkConfig,
     VariationalPredictor,
 )
-from testbed.predict.odometry import ctrv_positions
+from testbed.predict.odometry import ctrv_arc, ctrv_positions, finite, finite_1d
 
 FloatArray = npt.NDArray[np.float64]
 EXPERTS = ("variational", "odometry")
@@ -229,6 +229,7 @@ class TrajectoryModel:
         self.estimator = ConfidenceEstimator(self.spec.network, experts=len(EXPERTS))
         self.meta: dict[str, Any] = dict(meta or {})
         self._horizons = torch.as_tensor(self.spec.horizons_s)
+        self._horizons_np = finite_1d(self.spec.horizons_s, "horizons_s")
         self._online: Any = None
         self._past_solver: tuple[bytes, FloatArray] | None = None
         self._generator = torch.Generator().manual_seed(0)
@@ -243,17 +244,26 @@ class TrajectoryModel:
         """Network inputs from arrays: past_coeffs [B, P], can [B, 2] (steering wheel
         angle, gas), imu [B, 2] (yaw rate, speed), images [B, 3, H, W, 3] uint8 RGB.
         NaN in can/imu is replaced by the predictor's training mean of that feature."""
+        past_a, can_a, imu_a, imgs = self._input_arrays(past_coeffs, can, imu, images)
+        img_t = torch.from_numpy(imgs).permute(0, 1, 4, 2, 3)  # [B, 3, C, H, W]
+        return PredictorInputs(torch.as_tensor(past_a), torch.from_numpy(can_a),
+                               torch.from_numpy(imu_a), img_t)
+
+    def _input_arrays(self, past_coeffs: npt.ArrayLike, can: npt.ArrayLike, imu: npt.ArrayLike,
+                      images: npt.NDArray[np.uint8]
+                      ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32],
+                                 npt.NDArray[np.float32], npt.NDArray[np.uint8]]:
+        """What :meth:`inputs` holds, as numpy arrays: past, can and imu float32 (NaN
+        imputed), the images resized, [B, 3, H, W, 3] contiguous."""
         bb = self.predictor.backbone
         can_a, imu_a = np.array(can, dtype=np.float32), np.array(imu, dtype=np.float32)  # copies
         for a, norm in ((can_a, bb.norm_can), (imu_a, bb.norm_imu)):
             missing = np.isnan(a)
             if missing.any():
                 a[...] = np.where(missing, norm.mean.float().numpy(), a)
-        can_t, imu_t = torch.from_numpy(can_a), torch.from_numpy(imu_a)
         imgs = resize_images(np.asarray(images, dtype=np.uint8), self.spec.image_size)
-        img_t = torch.from_numpy(np.ascontiguousarray(imgs)).permute(0, 1, 4, 2, 3)  # [B,3,C,H,W]
-        return PredictorInputs(torch.as_tensor(np.asarray(past_coeffs, dtype=np.float32)),
-                               can_t, imu_t, img_t)
+        return (np.asarray(past_coeffs, dtype=np.float32), can_a, imu_a,
+                np.ascontiguousarray(imgs))
 
     def full_past(self, frame: SensorFrame) -> tuple[FloatArray, FloatArray]:
         """The frame's past trajectory over the whole past window.
@@ -274,6 +284,12 @@ class TrajectoryModel:
 
     def frame_inputs(self, frame: SensorFrame) -> PredictorInputs:
         """Inputs of one online sensor frame (batch of 1)."""
+        return self.inputs(*self._frame_parts(frame))
+
+    def _frame_parts(self, frame: SensorFrame) -> tuple[FloatArray, list[list[float]],
+                                                        list[list[float]],
+                                                        npt.NDArray[np.uint8]]:
+        """The arguments of :meth:`inputs` for one online sensor frame."""
         past_xy, past_t = self.full_past(frame)
         past = self._past_projection(past_t) @ past_xy  # [degree + 1, 2]
         past = past.reshape(1, -1)  # [1, P], laid out as past_coefficients'
@@ -284,7 +300,7 @@ class TrajectoryModel:
             imgs = np.stack([frame.images[c] for c in CAMERAS])[None]
         else:  # no cameras: black frames, which the network has seen as blackouts
             imgs = np.zeros((1, len(CAMERAS), h, w, 3), dtype=np.uint8)
-        return self.inputs(past, can, imu, imgs)
+        return past, can, imu, imgs
 
     def _past_projection(self, past_t: FloatArray) -> FloatArray:
         """[degree + 1, T] least-squares projection onto the past basis at times past_t,
@@ -357,21 +373,29 @@ class TrajectoryModel:
         Call ``eval()`` (done by ``load``) or ``compile()`` first; training mode would give
         dropout-noisy predictions.
         """
-        inputs = self.frame_inputs(frame)
         u, eps = self._noise(generator or self._generator)
-        joint = self._online if self._online is not None else self._joint()
-        with _native_convolutions():
-            mean_xy, samples, est = joint(inputs, u, eps)
-        var_xy = mean_xy[0].double().numpy()  # [H, 2]
+        if self._online is not None:
+            # compiled: numpy in and out of ONNX Runtime, the same arrays as through torch
+            past, can, imu, imgs = self._input_arrays(*self._frame_parts(frame))
+            mean_xy, samples, est = self._online.run(
+                past, can, imu, np.ascontiguousarray(imgs.transpose(0, 1, 4, 2, 3)),
+                u.numpy(), eps.numpy())
+        else:
+            inputs = self.frame_inputs(frame)
+            with _native_convolutions():
+                out = self._joint()(inputs, u, eps)
+            mean_xy, samples, est = (t.numpy() for t in out)
+        var_xy = mean_xy[0].astype(np.float64)  # [H, 2]
         speed = frame.imu.speed_mps if frame.imu.valid else frame.can.wheel_speed_mps
         yaw = frame.imu.yaw_rate_radps if frame.imu.valid else 0.0
         speed = speed if math.isfinite(speed) else 0.0
-        odo_xy = self.odometry([speed], [yaw])[0]  # [H, 2]
-        coeffs = est[0].double().numpy()  # [E, 3]
+        odo_xy = ctrv_arc(np.array([speed]), np.array([finite(yaw, "yaw_rate_radps")]),
+                          self._horizons_np)[0]  # [H, 2], as self.odometry
+        coeffs = est[0].astype(np.float64)  # [E, 3]
         errors = np.maximum(coeffs @ self._powers, 0.0)  # [E, H]: error_curves, transposed
         choice = choose_from_errors(errors.T, self.spec.threshold_m)
         return Prediction(frame.time_s, self.spec.horizons_s, EXPERTS,
-                          np.stack([var_xy, odo_xy]), samples.double().numpy(), errors,
+                          np.stack([var_xy, odo_xy]), samples.astype(np.float64), errors,
                           choice.expert_index, choice.uncertain)
 
     def _noise(self, generator: torch.Generator | None) -> tuple[torch.Tensor, torch.Tensor]:

@@ -15,6 +15,7 @@ silently NaN prediction downstream.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,7 +31,14 @@ def _sinc(a: FloatArray) -> FloatArray:
     return np.asarray(np.sinc(a / np.pi), dtype=np.float64)
 
 
-def _finite_1d(values: npt.ArrayLike, name: str) -> FloatArray:
+def finite(value: float, name: str) -> float:
+    """``value`` if it is finite; ValueError naming it (as for arrays) if not."""
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be finite (got NaN or inf)")
+    return value
+
+
+def finite_1d(values: npt.ArrayLike, name: str) -> FloatArray:
     arr = np.array(values, dtype=np.float64, ndmin=1, copy=None)
     if arr.ndim != 1:
         raise ValueError(f"{name}: expected a scalar or shape [N], got {arr.shape}")
@@ -54,15 +62,22 @@ def ctrv_positions(speed_mps: npt.ArrayLike, yaw_rate_radps: npt.ArrayLike,
     Raises:
         ValueError: on non-finite inputs or shapes that do not broadcast.
     """
-    v = _finite_1d(speed_mps, "speed_mps")  # [B]
-    w = _finite_1d(yaw_rate_radps, "yaw_rate_radps")  # [B]
-    t = _finite_1d(times_s, "times_s")  # [T]
+    v = finite_1d(speed_mps, "speed_mps")  # [B]
+    w = finite_1d(yaw_rate_radps, "yaw_rate_radps")  # [B]
+    t = finite_1d(times_s, "times_s")  # [T]
     if v.shape != w.shape:
         try:
             v, w = np.broadcast_arrays(v, w)
         except ValueError as exc:
             raise ValueError(f"speed_mps {v.shape} and yaw_rate_radps {w.shape} do not"
                              " broadcast") from exc
+    return ctrv_arc(v, w, t)
+
+
+def ctrv_arc(v: FloatArray, w: FloatArray, t: FloatArray) -> FloatArray:
+    """:func:`ctrv_positions` of checked inputs: finite float64 speeds ``v`` [B] and yaw
+    rates ``w`` [B] of one shape, times ``t`` [T] (the online predictor calls it every
+    tick with its horizons checked once)."""
     angle = np.multiply.outer(w, t)  # [B, T]
     arc = np.multiply.outer(v, t)  # [B, T] distance travelled along the arc
     half = 0.5 * angle
@@ -74,8 +89,8 @@ def ctrv_positions(speed_mps: npt.ArrayLike, yaw_rate_radps: npt.ArrayLike,
 
 def ctrv_headings(yaw_rate_radps: npt.ArrayLike, times_s: npt.ArrayLike) -> FloatArray:
     """Ego-frame headings [B, T] in radians (not wrapped) under a constant yaw rate."""
-    w = _finite_1d(yaw_rate_radps, "yaw_rate_radps")
-    t = _finite_1d(times_s, "times_s")
+    w = finite_1d(yaw_rate_radps, "yaw_rate_radps")
+    t = finite_1d(times_s, "times_s")
     return w[:, None] * t[None, :]
 
 

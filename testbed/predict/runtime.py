@@ -125,12 +125,17 @@ class OnnxJoint:
 
     def __call__(self, inputs: PredictorInputs, u: torch.Tensor, eps: torch.Tensor
                  ) -> tuple[torch.Tensor, ...]:
+        out = self.run(*(t.numpy() for t in (*inputs, u, eps)))
+        return tuple(torch.from_numpy(o) for o in out)
+
+    def run(self, *arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The same call on numpy arrays (``INPUT_NAMES`` order), numpy outputs: the online
+        predictor's path, with no torch tensor in between."""
         if self._no_samples:
-            u, eps = self._one
-        feeds = {name: np.ascontiguousarray(t.numpy()) for name, t in
-                 zip(INPUT_NAMES, (*inputs, u, eps), strict=True)}
-        mean_xy, samples, coeffs = (torch.from_numpy(o)
-                                    for o in self._session.run(self._names, feeds))
+            arrays = (*arrays[:4], *(t.numpy() for t in self._one))
+        feeds = {name: np.ascontiguousarray(a) for name, a in
+                 zip(INPUT_NAMES, arrays, strict=True)}
+        mean_xy, samples, coeffs = self._session.run(self._names, feeds)
         return mean_xy, samples[:0] if self._no_samples else samples, coeffs
 
 
