@@ -96,7 +96,7 @@ def choose_from_errors(errors: npt.ArrayLike, threshold_m: float = UNCERTAIN_THR
     if nan.any():
         err = np.where(nan, np.inf, err)
     index = np.argmin(err, axis=-1).astype(np.int64, copy=False)  # ties: the lowest index
-    best = np.take_along_axis(err, index[..., None], axis=-1)[..., 0]
+    best = err.min(axis=-1)  # the value at index, exactly
     return ArbiterChoice(expert_index=index, estimate_m=best, uncertain=best >= threshold_m)
 
 
