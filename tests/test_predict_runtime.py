@@ -82,6 +82,24 @@ def test_workers_starting_together_export_once(tmp_path: Path,
     assert _export_slowly(blocked / "models" / "m.onnx", log) == b"graph"
 
 
+def test_a_lock_that_cannot_be_had_does_not_stop_the_export(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A read-only cache folder, or another export hanging past the wait: this process
+    exports on its own."""
+    from filelock import FileLock, Timeout
+
+    log = tmp_path / "exports.log"
+    for error in (PermissionError(13, "read-only"), Timeout("m.onnx.lock")):
+        def refuse(self: FileLock, *args: object, error: Exception = error,
+                   **kwargs: object) -> None:
+            raise error
+
+        monkeypatch.setattr(FileLock, "acquire", refuse)
+        path = tmp_path / type(error).__name__ / "m.onnx"
+        assert _export_slowly(path, log) == b"graph"
+    assert log.read_text().splitlines() == ["export", "export"]
+
+
 def test_sampler_picks_each_component_by_its_cumulative_weight() -> None:
     model = _model(components=3)
     joint = model._joint().eval()

@@ -22,7 +22,7 @@ import io
 import json
 import sys
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from importlib.metadata import version
 from pathlib import Path
 from typing import Any
@@ -148,12 +148,7 @@ def _cached(path: Path, export: Callable[[], bytes], session: Callable[[bytes], 
     found = _session_of(path, session)
     if found is not None:
         return found
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        lock: Any = FileLock(f"{path}.lock")
-    except OSError:  # a cache folder that cannot be made: export without it
-        lock = contextlib.nullcontext()
-    with lock:
+    with _export_lock(path):
         found = _session_of(path, session)  # exported meanwhile by another process
         if found is not None:
             return found
@@ -163,6 +158,29 @@ def _cached(path: Path, export: Callable[[], bytes], session: Callable[[bytes], 
         with contextlib.suppress(OSError):
             write_atomic(path, graph)
     return session(graph)
+
+
+#: how long a process waits for another one's export before exporting itself
+EXPORT_WAIT_S = 300.0
+
+
+@contextlib.contextmanager
+def _export_lock(path: Path) -> Iterator[None]:
+    """Held while ``path`` is exported: the lock file beside it, or nothing when that cannot
+    be had (a cache folder that cannot be made or written, another export taking longer
+    than ``EXPORT_WAIT_S``): then this process exports on its own, as without a cache."""
+    lock: FileLock | None = None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        lock = FileLock(f"{path}.lock", timeout=EXPORT_WAIT_S)
+        lock.acquire()
+    except OSError:  # filelock's Timeout is a TimeoutError, an OSError
+        lock = None
+    try:
+        yield
+    finally:
+        if lock is not None:
+            lock.release()
 
 
 def _session_of(path: Path, session: Callable[[bytes], Any]) -> Any:
