@@ -25,6 +25,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from testbed.loop.assist import model_path, say_untuned_gate
     from testbed.loop.episode import run_episode
     from testbed.loop.outputs import write_outputs
     from testbed.loop.setup import prepare
@@ -46,9 +47,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         # Both prepared (every input checked) before anything runs or is written.
         d_setup = prepare(Path(args.scenario), mode=Mode.DRIVER_ONLY, **common)
         a_setup = prepare(Path(args.scenario), mode=Mode.ASSISTED, model=model, **common)
-        from testbed.loop.assist import model_path
-
-        _gate_note(model_path(a_setup))
+        say_untuned_gate(model_path(a_setup))
         out.mkdir(parents=True, exist_ok=True)
         rec = run_paired(d_setup, a_setup, out)
         for side in ("driver_only", "assisted"):
@@ -64,9 +63,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     setup = prepare(Path(args.scenario), mode=Mode(args.mode) if args.mode else None,
                     model=model, **common)
     if setup.mode is Mode.ASSISTED:
-        from testbed.loop.assist import model_path
-
-        _gate_note(model_path(setup))
+        say_untuned_gate(model_path(setup))
     out.mkdir(parents=True, exist_ok=True)
     # The log is written while the episode runs: .episode.mcap.partial until it finished.
     result = run_episode(setup, log_path=out / "episode.mcap")
@@ -102,16 +99,11 @@ def _model_file(value: str | None, gate_note: bool = True) -> str | None:
     if not path.is_file():
         raise InputError("--model", "", f"model file not found: {path}")
     TrajectoryModel.load(path)  # a wrong or corrupt file: InputError naming it
-    _gate_note(path if gate_note else None)
+    if gate_note:
+        from testbed.loop.assist import say_untuned_gate
+
+        say_untuned_gate(path)
     return str(path)
-
-
-def _gate_note(path: Path | None) -> None:
-    from testbed.loop.assist import untuned_gate_note
-
-    note = untuned_gate_note(path) if path is not None else None
-    if note:
-        print(note, file=sys.stderr)
 
 
 def _cmd_paired_eval(args: argparse.Namespace) -> int:

@@ -95,11 +95,9 @@ def _check_model(model: Path | None, source: str) -> None:
     from testbed.predict.model import TrajectoryModel
 
     TrajectoryModel.load(model)  # InputError naming the file: wrong version, corrupt
-    from testbed.loop.assist import untuned_gate_note
+    from testbed.loop.assist import say_untuned_gate
 
-    note = untuned_gate_note(model)
-    if note:
-        print(note, file=sys.stderr)
+    say_untuned_gate(model)
 
 
 def units_of(battery: Battery, jobs: list[EpisodeJob], out: Path, model: Path | None,

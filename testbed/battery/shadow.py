@@ -18,7 +18,7 @@ TRACE_FIELDS = ("time_s", "p_collision", "p_collision_hold", "min_ttc_s", "hold_
 
 #: Summary fields of the driver-only episode kept in a shadow record.
 EPISODE_FIELDS = ("scenario", "seed", "driver_profile", "intersection", "manoeuvre",
-                   "outcome", "collision", "hazardous", "min_ttc_s", "duration_s")
+                  "outcome", "collision", "hazardous", "min_ttc_s", "duration_s")
 
 
 def _number(v: float) -> float | None:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -58,6 +59,14 @@ def untuned_gate_note(path: Path) -> str | None:
     return (f"note: {path.name} is not the model the co-pilot's gate was tuned for (the "
             "shipped results/models/default.pt); tune one for it with `testbed tune-gate "
             "... --model` and set the result in the scenarios' assistance settings")
+
+
+def say_untuned_gate(path: Path | None) -> None:
+    """Print :func:`untuned_gate_note` of model file ``path`` to stderr, if there is one
+    (nothing for None, the odometry stand-in)."""
+    note = untuned_gate_note(path) if path is not None else None
+    if note:
+        print(note, file=sys.stderr)
 
 
 def copilot_config(assistance: AssistanceConfig, tick_s: float, trained: bool = False

@@ -45,7 +45,7 @@ from testbed.predict.networks import (
     NetworkConfig,
     VariationalPredictor,
 )
-from testbed.predict.odometry import ctrv_arc, ctrv_positions, finite, finite_1d
+from testbed.predict.odometry import ctrv_arc, ctrv_positions, finite_1d
 
 FloatArray = npt.NDArray[np.float64]
 EXPERTS = ("variational", "odometry")
@@ -389,8 +389,8 @@ class TrajectoryModel:
         speed = frame.imu.speed_mps if frame.imu.valid else frame.can.wheel_speed_mps
         yaw = frame.imu.yaw_rate_radps if frame.imu.valid else 0.0
         speed = speed if math.isfinite(speed) else 0.0
-        odo_xy = ctrv_arc(np.array([speed]), np.array([finite(yaw, "yaw_rate_radps")]),
-                          self._horizons_np)[0]  # [H, 2], as self.odometry
+        # as self.odometry; a valid ImuFrame's values are finite (datatypes), so is yaw
+        odo_xy = ctrv_arc(np.array([speed]), np.array([yaw]), self._horizons_np)[0]  # [H, 2]
         coeffs = est[0].astype(np.float64)  # [E, 3]
         errors = np.maximum(coeffs @ self._powers, 0.0)  # [E, H]: error_curves, transposed
         choice = choose_from_errors(errors.T, self.spec.threshold_m)

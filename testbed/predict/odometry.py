@@ -15,7 +15,6 @@ silently NaN prediction downstream.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,13 +28,6 @@ FloatArray = npt.NDArray[np.float64]
 def _sinc(a: FloatArray) -> FloatArray:
     # numpy's sinc is the normalised sin(pi x) / (pi x); ours is sin(a) / a.
     return np.asarray(np.sinc(a / np.pi), dtype=np.float64)
-
-
-def finite(value: float, name: str) -> float:
-    """``value`` if it is finite; ValueError naming it (as for arrays) if not."""
-    if not math.isfinite(value):
-        raise ValueError(f"{name} must be finite (got NaN or inf)")
-    return value
 
 
 def finite_1d(values: npt.ArrayLike, name: str) -> FloatArray:

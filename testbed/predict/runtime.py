@@ -114,8 +114,8 @@ class OnnxJoint:
         *_, u, eps = example
         self._no_samples = len(u) == 0
         if self._no_samples:
-            self._one = (torch.zeros(1), torch.zeros(1, eps.shape[1]))
-            example = (*example[:4], *self._one)
+            self._one = (np.zeros(1, np.float32), np.zeros((1, eps.shape[1]), np.float32))
+            example = (*example[:4], *map(torch.from_numpy, self._one))
 
         def session(graph: bytes) -> Any:
             return ort.InferenceSession(graph, options, providers=["CPUExecutionProvider"])
@@ -132,7 +132,7 @@ class OnnxJoint:
         """The same call on numpy arrays (``INPUT_NAMES`` order), numpy outputs: the online
         predictor's path, with no torch tensor in between."""
         if self._no_samples:
-            arrays = (*arrays[:4], *(t.numpy() for t in self._one))
+            arrays = (*arrays[:4], *self._one)
         feeds = {name: np.ascontiguousarray(a) for name, a in
                  zip(INPUT_NAMES, arrays, strict=True)}
         mean_xy, samples, coeffs = self._session.run(self._names, feeds)

@@ -74,9 +74,10 @@ class SumoWorld(World):
         self._tmp: tempfile.TemporaryDirectory[str] | None = None
         self._time = 0.0
         self._types: dict[str, tuple[float, float, str]] = {}
-        # the last tick's road user ids and their (lengths, widths, kinds), read-only
-        self._dims_of: tuple[tuple[str, ...], tuple[np.ndarray, np.ndarray, tuple[str, ...]]] \
-            = ((), (_frozen([]), _frozen([]), ()))
+        # the last tick's road user ids with their lengths, widths and kinds (the arrays are
+        # frozen by the RoadUsers they go into)
+        self._dims: tuple[tuple[str, ...], np.ndarray, np.ndarray, tuple[str, ...]] | None \
+            = None
         self._tls: tuple[str, ...] = ()
         self._running = False
         self._seg = 0
@@ -246,14 +247,15 @@ class SumoWorld(World):
         all_ids = g.id_list()
         ids = tuple(v for v in all_ids if v != EGO_ID)
         types = self._types
-        if ids != self._dims_of[0]:  # someone arrived or departed (one tick in several)
+        if self._dims is None or ids != self._dims[0]:  # someone arrived or left
             for vid in ids:
                 if vid not in types:
                     types[vid] = (g.length(vid), g.width(vid), g.type_id(vid))
             dims = [types[v] for v in ids]
-            self._dims_of = (ids, (_frozen([d[0] for d in dims]), _frozen([d[1] for d in dims]),
-                                   tuple(d[2] for d in dims)))
-        length, width, kinds = self._dims_of[1]
+            self._dims = (ids, np.array([d[0] for d in dims], dtype=np.float64),
+                          np.array([d[1] for d in dims], dtype=np.float64),
+                          tuple(d[2] for d in dims))
+        _, length, width, kinds = self._dims
         # One list comprehension per quantity, then numpy: per-vehicle Python work is
         # what costs here, not the getters themselves.
         n = len(ids)
@@ -279,12 +281,6 @@ class SumoWorld(World):
                     for t in self._tls)
         ego_lane = g.lane_id(EGO_ID) if len(ids) < len(all_ids) else ""
         return WorldState(self._time, self.ego, others, sig, ego_lane)
-
-
-def _frozen(values: list[float]) -> np.ndarray:
-    arr = np.array(values, dtype=np.float64)
-    arr.setflags(write=False)
-    return arr
 
 
 class _Getters:
