@@ -147,7 +147,7 @@ def run_policy_battery(battery: str | Path, policy: Policy, out: str | Path, *,
     rows, kpis = consolidate(out_dir, units, head)
     page = None
     if report:
-        from testbed.battery.report import write_report
+        from testbed.reports.report import write_report
 
         page = write_report(out_dir)
     return BatteryResult(out_dir, rows, kpis, len(units), 0, page)

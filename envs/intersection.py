@@ -34,9 +34,10 @@ import gymnasium as gym
 import numpy as np
 import numpy.typing as npt
 
+from testbed.control.base import CoPilot
 from testbed.datatypes import DriverInput, GateAction, Outcome, WorldState
 from testbed.logs.writer import TOPIC_SUMMARY, EpisodeLogWriter
-from testbed.loop.episode import CoPilot, EpisodeResult
+from testbed.loop.result import EpisodeResult
 from testbed.loop.setup import EpisodeSetup, prepare
 from testbed.loop.stepper import Stepper, Tick
 from testbed.scenario import LIBRARY_DIR, Backend, Scenario, load_scenario
@@ -283,7 +284,7 @@ class IntersectionEnv(gym.Env[Any, npt.NDArray[np.float32]]):
         return self._stepper.state
 
     def episode_result(self) -> EpisodeResult:
-        """The episode's :class:`~testbed.loop.episode.EpisodeResult` (the summary as
+        """The episode's :class:`~testbed.loop.result.EpisodeResult` (the summary as
         ``testbed run`` writes it), ending the episode; with ``options={"log_path": P}``
         given to ``reset`` the log at P is finished too."""
         if self._stepper is None:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 
+from testbed.control.base import CoPilot, PassThrough
 from testbed.datatypes import (
     AppliedControl,
     Decision,
@@ -20,7 +21,6 @@ from testbed.datatypes import (
     WorldState,
 )
 from testbed.loop.assist import make_copilot
-from testbed.loop.episode import CoPilot, PassThrough
 from testbed.loop.setup import EpisodeSetup
 from testbed.scenario import Mode
 
@@ -43,7 +43,7 @@ class WarnOnly(CoPilot):
     co-pilot in shadow mode, ``ParallelAutonomy.shadow``)."""
 
     def __init__(self, inner: CoPilot) -> None:
-        from testbed.control import ParallelAutonomy
+        from testbed.control.copilot import ParallelAutonomy
 
         if not isinstance(inner, ParallelAutonomy):
             raise TypeError("WarnOnly wraps a ParallelAutonomy co-pilot")

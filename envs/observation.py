@@ -25,7 +25,7 @@ import numpy.typing as npt
 from gymnasium import spaces
 
 from testbed.datatypes import SensorFrame, WorldState
-from testbed.sensors.camera import CameraConfig
+from testbed.scenario.sensors import CameraConfig
 from testbed.sensors.suite import PAST_WINDOW_S
 from testbed.sim.route import EgoRoute
 

@@ -107,7 +107,7 @@ def _model_file(value: str | None, gate_note: bool = True) -> str | None:
 
 
 def _cmd_paired_eval(args: argparse.Namespace) -> int:
-    from testbed.battery.paired import paired_eval, table_md
+    from testbed.experiments.paired import paired_eval, table_md
 
     _scenario_files(args.scenarios)
     if args.seeds < 1 or args.workers < 1:
@@ -180,7 +180,7 @@ def _gate_overrides(items: list[str]) -> dict[str, object]:
 
 
 def _cmd_tune_gate(args: argparse.Namespace) -> int:
-    from testbed.battery.gate_tuning import table_md, tune_gate
+    from testbed.experiments.gate_tuning import table_md, tune_gate
 
     _scenario_files(args.scenarios)
     if args.seeds < 1 or args.workers < 1 or args.seed_start < 0 or args.check < 0:
@@ -198,7 +198,7 @@ def _cmd_tune_gate(args: argparse.Namespace) -> int:
 
 def _cmd_bench(args: argparse.Namespace) -> int:
     if args.mpc:
-        from testbed.control.bench import run_mpc_bench
+        from testbed.bench.mpc import run_mpc_bench
 
         if args.max_ticks < 1:
             raise InputError("--max-ticks", "", "must be >= 1")
@@ -217,7 +217,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
                           else None, quick=args.quick)
         return 0
     if args.envs:
-        from testbed.envs.bench import run_env_bench
+        from testbed.bench.envs import run_env_bench
 
         run_env_bench(Path(args.out), quick=args.quick)
         return 0
@@ -290,15 +290,19 @@ def _cmd_regress(args: argparse.Namespace) -> int:
 
 
 def _cmd_renders(args: argparse.Namespace) -> int:
-    from testbed.sensors.contact_sheet import make_contact_sheets
+    from testbed.loop.scene import SCENARIO_DIR, scene
+    from testbed.reports.contact_sheet import make_contact_sheets
 
-    for p in make_contact_sheets(Path(args.out), seed=args.seed):
+    # Each library intersection 30 s after the ego entered, or 12 m before its stop line.
+    scenes = [(p.stem, *scene(p, args.seed, 30.0, 12.0))
+              for p in sorted(SCENARIO_DIR.glob("*.yaml"))]
+    for p in make_contact_sheets(Path(args.out), scenes, seed=args.seed):
         print(p)
     return 0
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
-    from testbed.battery.calibrate import calibrate
+    from testbed.experiments.calibrate import calibrate
 
     _scenario_files(args.scenarios)
     if args.seeds < 1 or args.workers < 1:
@@ -309,7 +313,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
 
 
 def _cmd_dataset(args: argparse.Namespace) -> int:
-    from testbed.logs.dataset import build_dataset
+    from testbed.experiments.dataset import build_dataset
     from testbed.logs.dataset_cut import CutOptions
 
     size = None
@@ -371,12 +375,12 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from testbed.battery.report import write_report
+    from testbed.reports.report import write_report
 
     page = write_report(Path(args.dir))
     print(f"report: {page}")
     if args.screenshot:
-        from testbed.battery.report import screenshot
+        from testbed.reports.report import screenshot
 
         print(f"screenshot: {screenshot(page, Path(args.screenshot))}")
     return 0

@@ -1,32 +1,62 @@
 """Atomic file writes (readers see the old file or the whole new one, never a part) and
-the cache folder.
+the cache folder: the one place every result file is written through.
 
 The data goes to a temporary name in the target's folder, is flushed and fsynced, and is
 renamed over the target (``os.replace``, atomic on POSIX); on any error the temporary
-file is removed. Two processes racing to write the same content are both fine.
+file is removed. Two processes racing to write the same content are both fine. A writer
+that needs a file name of its own (pyarrow, OpenCV) writes into :func:`atomic_path`.
 """
 
 from __future__ import annotations
 
+import contextlib
+import json
 import os
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 
 def write_atomic(path: str | Path, data: bytes | str, mode: int = 0o644) -> None:
     """Write ``data`` (text is UTF-8) to ``path`` atomically, with permissions ``mode``."""
+    with atomic_path(path, mode) as tmp, open(tmp, "wb") as fh:
+        fh.write(data.encode("utf-8") if isinstance(data, str) else data)
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | Path, mode: int = 0o644) -> Iterator[Path]:
+    """A temporary path beside ``path`` to write the file into; on a clean exit it is
+    fsynced and renamed over ``path`` (permissions ``mode``), on an error removed."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    tmp = Path(name)
     try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data.encode("utf-8") if isinstance(data, str) else data)
-            fh.flush()
+        yield tmp
+        with open(tmp, "rb") as fh:
             os.fsync(fh.fileno())
         os.chmod(tmp, mode)
         os.replace(tmp, path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise
+
+
+def write_json_atomic(path: str | Path, payload: Any) -> None:
+    """JSON (indent 1, sorted keys, no NaN) written atomically, and its folder synced so
+    the rename survives a power cut."""
+    write_atomic(path, json.dumps(payload, indent=1, sort_keys=True, allow_nan=False) + "\n")
+    fsync_dir(Path(path).parent)
+
+
+def fsync_dir(path: str | Path) -> None:
+    """Make a folder's entries (renames, new files) durable."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def cache_root() -> Path:

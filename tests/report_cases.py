@@ -33,7 +33,7 @@ _BUILT: dict[str, Path] = {}
 
 
 def _rate(k: int, n: int) -> dict[str, Any]:
-    from testbed.battery.calibrate import wilson
+    from testbed.metrics.rates import wilson
 
     lo, hi = wilson(k, n)
     return {"value": k / n if n else None, "low": lo, "high": hi, "n": n, "k": k}

@@ -10,10 +10,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from testbed.battery.kpis import battery_kpis, kpis, rate
 from testbed.battery.regress import compare, current_of, load_baseline, write_baseline
 from testbed.cli import main
 from testbed.errors import InputError
+from testbed.metrics.kpis import battery_kpis, kpis, rate
 
 
 def _row(job: str, mode: str, *, collision: bool = False, interventions: int = 0,

@@ -8,7 +8,7 @@ import math
 
 import pytest
 
-from testbed.control.bench import mpc_grid
+from testbed.bench.mpc import mpc_grid
 from testbed.control.copilot import CoPilotConfig
 from testbed.predict.throughput import predictor_throughput
 

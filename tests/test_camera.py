@@ -10,7 +10,8 @@ import pytest
 
 from testbed.datatypes import DriverInput, EgoState, RoadUsers, TrafficSignal, WorldState
 from testbed.scenario import FaultConfig, FaultKind, SignalConfig, Weather
-from testbed.sensors.camera import CameraConfig, CameraMount, Pinhole
+from testbed.scenario.sensors import CameraConfig, CameraMount
+from testbed.sensors.camera import Pinhole
 from testbed.sensors.lighting import PRESETS
 from testbed.sensors.projection import clip_polygons, ring_successors
 from testbed.sensors.render import Renderer

@@ -10,7 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from testbed.datatypes import EgoState, RoadUsers, WorldState
-from testbed.loop.episode import _collision, _ttc
+from testbed.sim.geometry import collision_with as _collision
+from testbed.sim.geometry import world_ttc as _ttc
 
 EGO = EgoState(10.0, 5.0, 0.0, 8.0)  # 4.6 x 1.85 m, heading east
 L, W = EGO.length_m, EGO.width_m

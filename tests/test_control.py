@@ -10,21 +10,12 @@ import numpy as np
 import pytest
 from control_cases import left_turn_conflict, safe_cruise, users
 
-from testbed.control import (
-    DEFAULT_COPILOT,
-    DEFAULT_MPC,
-    QP_PIQP_RTI,
-    Corridor,
-    Gate,
-    GateConfig,
-    Mpc,
-    OdometryPredictor,
-    ParallelAutonomy,
-    RiskMonitor,
-    SolverConfig,
-    within_bounds,
-)
-from testbed.control.mpc import half_planes
+from testbed.control.copilot import DEFAULT_COPILOT, ParallelAutonomy
+from testbed.control.corridor import Corridor
+from testbed.control.fallback import within_bounds
+from testbed.control.gate import Gate, GateConfig
+from testbed.control.mpc import DEFAULT_MPC, QP_PIQP_RTI, Mpc, SolverConfig, half_planes
+from testbed.control.risk import RiskMonitor
 from testbed.datatypes import (
     AppliedControl,
     CanFrame,
@@ -37,6 +28,7 @@ from testbed.datatypes import (
     SensorFrame,
     WorldState,
 )
+from testbed.predict.odometry import OdometryPredictor
 from testbed.sim.dynamics import powertrain
 from testbed.sim.geometry import boxes_overlap
 

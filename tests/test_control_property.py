@@ -10,8 +10,9 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from testbed.control import DEFAULT_COPILOT, DEFAULT_MPC, OdometryPredictor, ParallelAutonomy
+from testbed.control.copilot import DEFAULT_COPILOT, ParallelAutonomy
 from testbed.control.fallback import within_bounds
+from testbed.control.mpc import DEFAULT_MPC
 from testbed.datatypes import (
     AppliedControl,
     CanFrame,
@@ -24,6 +25,7 @@ from testbed.datatypes import (
     SensorFrame,
     WorldState,
 )
+from testbed.predict.odometry import OdometryPredictor
 from testbed.sim.dynamics import DEFAULT_VEHICLE, powertrain
 
 ANY = st.floats(allow_nan=True, allow_infinity=True, width=64)

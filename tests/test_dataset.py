@@ -13,8 +13,8 @@ import testbed.logs.dataset_store as store
 from testbed.cli import main
 from testbed.datatypes import CanFrame, EgoState, GnssFrame, ImuFrame, SensorFrame
 from testbed.errors import InputError
+from testbed.experiments.dataset import build_dataset
 from testbed.logs import EpisodeLogWriter, read_log
-from testbed.logs.dataset import build_dataset
 from testbed.logs.dataset_cut import CutOptions, cut_episode
 from testbed.logs.dataset_store import Dataset
 from testbed.logs.writer import TOPIC_META, TOPIC_SUMMARY

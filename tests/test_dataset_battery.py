@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from testbed.battery.spec import plan
-from testbed.logs.dataset import build_dataset
+from testbed.experiments.dataset import build_dataset
 from testbed.logs.dataset_cut import CutOptions
 from testbed.logs.dataset_store import Dataset
 

@@ -13,7 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from testbed.battery.pool import EpisodeSpec, run_many
+from testbed.experiments.episodes import EpisodeJob, run_summary
+from testbed.experiments.journal import run_journalled
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = sorted(str(p) for p in (ROOT / "scenarios" / "library").glob("*.yaml"))
@@ -21,10 +22,11 @@ SEEDS = range(8)
 
 
 @pytest.fixture(scope="module")
-def summaries() -> list[dict[str, object]]:
-    specs = [EpisodeSpec(s, seed, prof) for s in SCENARIOS
-             for prof in ("attentive", "distracted") for seed in SEEDS]
-    return list(run_many(specs, workers=2, desc="calibration"))
+def summaries(tmp_path_factory: pytest.TempPathFactory) -> list[dict[str, object]]:
+    jobs = [EpisodeJob(s, seed, profile=prof) for s in SCENARIOS
+            for prof in ("attentive", "distracted") for seed in SEEDS]
+    journal = tmp_path_factory.mktemp("calibration") / "drivers.jobs.jsonl"
+    return run_journalled(jobs, journal, {}, False, 2, "calibration", run_summary)
 
 
 @pytest.mark.slow

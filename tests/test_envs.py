@@ -253,7 +253,8 @@ def test_every_testbed_package_is_installed() -> None:
 def test_stepper_replays_the_synthetic_driver_exactly() -> None:
     # One code path: the synthetic driver's inputs fed back as a policy's give the same
     # episode as `testbed run` (the frame is measured after acting, as the loop does).
-    from testbed.loop.episode import PassThrough, run_episode
+    from testbed.control.base import PassThrough
+    from testbed.loop.episode import run_episode
     from testbed.loop.setup import prepare
     from testbed.loop.stepper import Stepper
     from testbed.scenario import load_scenario

@@ -10,12 +10,12 @@ from pathlib import Path
 import pytest
 import yaml
 
-import testbed.battery.gate_tuning as tuning
-import testbed.battery.shadow as records
-from testbed.battery.paired import SHADOW, PairedJob, run_job
+import testbed.experiments.gate_tuning as tuning
+import testbed.experiments.shadow as records
 from testbed.cli import main
 from testbed.control.gate import DEFAULT_GATE, Gate, GateConfig
 from testbed.datatypes import GateAction, Risk
+from testbed.experiments.paired import SHADOW, PairedJob, run_job
 
 REPO = Path(__file__).resolve().parents[1]
 

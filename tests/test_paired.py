@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from testbed.battery.paired import rates
 from testbed.loop.paired import pair_record
+from testbed.metrics.pairs import pair_rates
 
 REPO = Path(__file__).resolve().parents[1]
 #: A distracted driver turning left from the minor road of the unsignalised crossroads
@@ -65,14 +65,15 @@ def test_rates_count_hazardous_and_nuisance_pairs() -> None:
              pair_record(_summary(False, False), _assisted(False, False, 4.0, 1)),
              pair_record(_summary(False, False), _assisted(False, False, None, 0)),
              pair_record(_summary(False, False), _assisted(True, True, None, 0))]
-    r = rates(pairs)
+    r = pair_rates(pairs)
     assert r["hazardous"] == 2
-    assert r["made_safe_rate"]["rate"] == 0.5  # type: ignore[index]
-    assert r["no_collision_rate"]["rate"] == 1.0  # type: ignore[index]
-    assert r["collision_prevented_rate"]["rate"] == 1.0  # type: ignore[index]
-    assert r["induced_rate"]["k"] == 1  # type: ignore[index]
-    assert r["nuisance_rate"]["k"] == 1
-    assert r["nuisance_rate"]["n"] == 3
+    assert r["made_safe_rate"]["value"] == 0.5  # type: ignore[index]
+    assert r["no_collision_rate"]["value"] == 1.0  # type: ignore[index]
+    assert r["collision_prevented_rate"]["value"] == 1.0  # type: ignore[index]
+    assert r["induced_rate_all_pairs"]["k"] == 1  # type: ignore[index]
+    assert r["induced_rate_all_pairs"]["n"] == 5  # type: ignore[index]
+    assert r["nuisance_rate"]["k"] == 1  # type: ignore[index]
+    assert r["nuisance_rate"]["n"] == 3  # type: ignore[index]
 
 
 @pytest.mark.slow

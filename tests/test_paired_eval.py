@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-import testbed.battery.paired as paired
+import testbed.experiments.paired as paired
 from testbed.errors import InputError
 
 REPO = Path(__file__).resolve().parents[1]

@@ -8,19 +8,18 @@ import numpy as np
 import pytest
 import torch
 
-from testbed.predict import (
+from testbed.predict.arbiter import choose_experts
+from testbed.predict.batch import Normaliser, PredictorInputs
+from testbed.predict.mixture import gmm_nll
+from testbed.predict.networks import (
     BlockDropout,
     Child,
     ConfidenceEstimator,
     NetworkConfig,
-    Normaliser,
-    PredictorInputs,
     VariationalPredictor,
-    choose_experts,
     confidence_loss,
     error_polynomial,
     fit_error_polynomial,
-    gmm_nll,
 )
 
 K, D, E = 3, 6, 2

@@ -10,7 +10,7 @@ import pytest
 from test_dataset import _pose_circle, _pose_line, write_log
 
 from testbed.cli import main
-from testbed.logs.dataset import build_dataset
+from testbed.experiments.dataset import build_dataset
 from testbed.logs.dataset_cut import CutOptions
 from testbed.predict.model import ModelSpec
 from testbed.predict.networks import ALL_CHILDREN, NetworkConfig

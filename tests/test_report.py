@@ -14,9 +14,9 @@ import pyarrow.parquet as pq
 import pytest
 from report_cases import EVIL, build
 
-from testbed.battery import report
 from testbed.cli import main
 from testbed.errors import InputError
+from testbed.reports import report
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -16,7 +16,7 @@ from typing import Any
 import pytest
 from report_cases import EVIL, build
 
-from testbed.battery.report import CHROMIUM_ARGS, chromium_path, screenshot, write_report
+from testbed.reports.report import CHROMIUM_ARGS, chromium_path, screenshot, write_report
 
 CHROMIUM = chromium_path() or "/usr/bin/chromium"
 ARGS = list(CHROMIUM_ARGS)

@@ -11,9 +11,10 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from testbed.datatypes import CanFrame, DriverInput, EgoState, GnssFrame, ImuFrame, SensorFrame
-from testbed.sensors.can import CanBus, CanConfig, SteeringSource, quantise
-from testbed.sensors.gnss import GnssConfig, GnssReceiver, wrap_angle
-from testbed.sensors.imu import IDEAL_IMU, Imu, ImuConfig
+from testbed.scenario.sensors import IDEAL_IMU, CanConfig, GnssConfig, ImuConfig, SteeringSource
+from testbed.sensors.can import CanBus, quantise
+from testbed.sensors.gnss import GnssReceiver, wrap_angle
+from testbed.sensors.imu import Imu
 from testbed.sensors.suite import DelayLine
 
 DEG = math.pi / 180.0

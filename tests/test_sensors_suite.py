@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 
 from testbed.datatypes import DriverInput, EgoState, RoadUsers, SensorFrame, WorldState
-from testbed.sensors.gnss import GnssConfig
-from testbed.sensors.imu import IDEAL_IMU
+from testbed.scenario.sensors import IDEAL_IMU, GnssConfig
 from testbed.sensors.suite import SensorSuite
 
 STEP = 0.1

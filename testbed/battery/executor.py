@@ -1,22 +1,27 @@
-"""Run a battery's episodes: one unit (job x mode) per worker process.
+"""Run episodes in worker processes: the one runner of every battery and experiment.
 
-A *unit* is one episode of a battery: an :class:`~testbed.battery.spec.EpisodeJob` in one
-mode. :func:`run_unit` runs it in the calling process, writes its files into the unit's
-folder and returns its row (a flat JSON-able dict; the columns of ``episodes.parquet``);
-it never raises for a failed episode, the row says ``failed`` and why.
+A *task* (:class:`Task`) is anything with a ``key``, a ``timeout_s`` and a
+``failed_row(cause, detail)``: a battery's :class:`Unit` (an
+:class:`~testbed.battery.spec.EpisodeJob` in one mode), or an experiment's job
+(``testbed.experiments``). A task function runs one task in the worker and returns its
+row (a flat JSON-able dict); anything it raises becomes the task's failed row here, so
+task functions do not catch. :func:`run_unit` is the battery's: it writes the unit's
+files into its folder and returns the columns of ``episodes.parquet``.
 
-Executors take units and yield ``(unit, row)`` in order of completion:
+Executors take tasks and yield ``(task, row)`` in order of completion:
 
 - :class:`LocalExecutor` (default; nothing to install or start): a fresh process per
-  unit, at most ``workers`` at a time. libsumo runs one simulation per process and can
+  task, at most ``workers`` at a time. libsumo runs one simulation per process and can
   kill its process (a malformed network: SIGSEGV), so a worker that dies is reported as a
-  failed unit with its exit signal and the tail of its stderr, and one that runs past
-  ``timeout_s`` is killed and reported as timed out; the battery goes on either way.
-- ``testbed.battery.ray_executor.RayExecutor``: the same on a Ray cluster.
+  failed task with its exit signal and the tail of its stderr, and one that runs past
+  ``timeout_s`` is killed and reported as timed out; the run goes on either way.
+- ``testbed.battery.ray_executor.RayExecutor``: the same for battery units on a Ray
+  cluster.
 """
 
 from __future__ import annotations
 
+import json
 import multiprocessing as mp
 import os
 import resource
@@ -29,15 +34,34 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Generic, Protocol, TypeVar
 
 from testbed.battery.preload import preload_for_workers
 from testbed.battery.spec import EpisodeJob
 from testbed.errors import report_crashes_to
+from testbed.loop.episode import run_episode
+from testbed.loop.outputs import timing_record, write_outputs
+from testbed.loop.setup import prepare
 from testbed.scenario import Backend, Mode
 
 #: Default wall-clock limit of one episode, seconds (a 120 s episode takes about 15 s).
 DEFAULT_TIMEOUT_S = 600.0
+
+
+class Task(Protocol):
+    """What an executor runs: a key (unique in the run), a wall-clock limit and the row
+    that says the task failed."""
+
+    @property
+    def key(self) -> str: ...
+
+    @property
+    def timeout_s(self) -> float: ...
+
+    def failed_row(self, cause: str, detail: str = "") -> dict[str, Any]: ...
+
+
+T = TypeVar("T", bound=Task)
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,6 +89,10 @@ class Unit:
     def key(self) -> str:
         """``<job id>-<mode>``: the unit's folder name and row key."""
         return f"{self.job.id}-{self.mode}"
+
+    def failed_row(self, cause: str, detail: str = "") -> dict[str, Any]:
+        """The row of this unit when it did not finish (see :func:`failed_row`)."""
+        return failed_row(self, cause, detail)
 
 
 def base_row(unit: Unit) -> dict[str, Any]:
@@ -124,27 +152,18 @@ def summary_row(unit: Unit, summary: dict[str, Any], timing: dict[str, Any],
 
 
 def run_unit(unit: Unit) -> dict[str, Any]:
-    """Run one unit in this process, write its files, return its row (never raises for a
-    failed episode: the row has ``failed`` True and ``error``)."""
-    import json
-
-    from testbed.loop.episode import run_episode
-    from testbed.loop.outputs import timing_record, write_outputs
-    from testbed.loop.setup import prepare
-
+    """Run one unit in this process, write its files, return its row (an executor turns
+    what it raises into the unit's failed row)."""
     t0 = time.perf_counter()
-    try:
-        model = Path(unit.model) if unit.model and unit.mode is Mode.ASSISTED else None
-        setup = prepare(unit.job.scenario, seed=unit.job.seed, mode=unit.mode, model=model)
-        out = Path(unit.out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        result = run_episode(setup, log_path=out / "episode.mcap")
-        write_outputs(setup, result, out)
-        timing = timing_record(result)
-        json.dumps(result.summary)  # a row must be JSON (fail here, not at consolidation)
-        return summary_row(unit, result.summary, timing, time.perf_counter() - t0)
-    except Exception as exc:  # reported per unit; the battery goes on
-        return failed_row(unit, f"{type(exc).__name__}: {exc}", traceback.format_exc())
+    model = Path(unit.model) if unit.model and unit.mode is Mode.ASSISTED else None
+    setup = prepare(unit.job.scenario, seed=unit.job.seed, mode=unit.mode, model=model)
+    out = Path(unit.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    result = run_episode(setup, log_path=out / "episode.mcap")
+    write_outputs(setup, result, out)
+    timing = timing_record(result)
+    json.dumps(result.summary)  # a row must be JSON (fail here, not at consolidation)
+    return summary_row(unit, result.summary, timing, time.perf_counter() - t0)
 
 
 class Executor(Protocol):
@@ -153,8 +172,8 @@ class Executor(Protocol):
     def run(self, units: Sequence[Unit]) -> Iterator[tuple[Unit, dict[str, Any]]]: ...
 
 
-def _child(unit: Unit, conn: Connection, stderr_path: str,
-           fn: Callable[[Unit], dict[str, Any]]) -> None:
+def _child(unit: Task, conn: Connection, stderr_path: str,
+           fn: Callable[[Any], dict[str, Any]]) -> None:
     """Worker process body: stderr to a file (the parent reads its tail on a crash)."""
     fd = os.open(stderr_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
     os.dup2(fd, 2)
@@ -165,7 +184,7 @@ def _child(unit: Unit, conn: Connection, stderr_path: str,
     try:
         row = fn(unit)
     except BaseException as exc:  # anything that escapes fn
-        row = failed_row(unit, f"{type(exc).__name__}: {exc}", traceback.format_exc())
+        row = unit.failed_row(f"{type(exc).__name__}: {exc}", traceback.format_exc())
     conn.send(row)
     conn.close()
 
@@ -200,22 +219,23 @@ def _death_cause(exitcode: int | None) -> str:
 
 
 @dataclass
-class _Running:
-    unit: Unit
+class _Running(Generic[T]):
+    unit: T
     proc: Any
     conn: Connection
     stderr: str
     started: float
 
 
-class LocalExecutor:
-    """A fresh process per unit, at most ``workers`` at a time (see the module doc).
+class LocalExecutor(Generic[T]):
+    """A fresh process per task, at most ``workers`` at a time (see the module doc).
 
-    ``fn`` runs one unit in the worker (default :func:`run_unit`; e.g. a user policy's
-    episode function), returning its row; anything it raises becomes a failed row."""
+    ``fn`` runs one task in the worker (default :func:`run_unit`; an experiment's job
+    function, a user policy's episode function), returning its row; anything it raises
+    becomes the task's failed row."""
 
     def __init__(self, workers: int = 1, *,
-                 fn: Callable[[Unit], dict[str, Any]] = run_unit) -> None:
+                 fn: Callable[[T], dict[str, Any]] = run_unit) -> None:  # type: ignore[assignment]
         if workers < 1:
             raise ValueError(f"workers must be >= 1, got {workers}")
         self.workers = workers
@@ -226,11 +246,11 @@ class LocalExecutor:
         # that matter (libsumo is imported, never started, here).
         self._ctx: Any = mp.get_context("fork" if "fork" in methods else "spawn")
 
-    def run(self, units: Sequence[Unit]) -> Iterator[tuple[Unit, dict[str, Any]]]:
+    def run(self, units: Sequence[T]) -> Iterator[tuple[T, dict[str, Any]]]:
         if units:
             preload_for_workers()  # a no-op where workers are spawned, not forked
         pending = list(reversed(units))
-        running: dict[Any, _Running] = {}
+        running: dict[Any, _Running[T]] = {}
         with tempfile.TemporaryDirectory(prefix="testbed-workers-") as tmp:
             try:
                 while pending or running:
@@ -249,8 +269,8 @@ class LocalExecutor:
                     r.proc.kill()
                     r.proc.join()
 
-    def _collect(self, running: dict[Any, _Running]
-                 ) -> Iterator[tuple[Unit, dict[str, Any]]]:
+    def _collect(self, running: dict[Any, _Running[T]]
+                 ) -> Iterator[tuple[T, dict[str, Any]]]:
         now = time.monotonic()
         deadline = min(r.started + r.unit.timeout_s for r in running.values())
         ready = wait(list(running), timeout=max(0.0, min(1.0, deadline - now)))
@@ -260,7 +280,7 @@ class LocalExecutor:
                 row: dict[str, Any] = r.conn.recv()
             except (EOFError, OSError):  # died before sending: crash
                 r.proc.join()
-                row = failed_row(r.unit, _death_cause(r.proc.exitcode), _tail(r.stderr))
+                row = r.unit.failed_row(_death_cause(r.proc.exitcode), _tail(r.stderr))
             r.conn.close()
             r.proc.join()
             yield r.unit, row
@@ -271,6 +291,6 @@ class LocalExecutor:
                 r.proc.join()
                 conn.close()
                 del running[conn]
-                yield r.unit, failed_row(
-                    r.unit, f"timed out after {r.unit.timeout_s:g} s (worker killed)",
+                yield r.unit, r.unit.failed_row(
+                    f"timed out after {r.unit.timeout_s:g} s (worker killed)",
                     _tail(r.stderr))

@@ -31,9 +31,9 @@ from typing import Any
 
 from scipy.stats import fisher_exact
 
-from testbed.battery.kpis import RATES, TIMING_KPIS
 from testbed.errors import InputError
 from testbed.fileio import write_atomic
+from testbed.metrics.kpis import RATES, TIMING_KPIS
 
 BASELINE_VERSION = 1
 #: The direction in which each rate KPI gets worse: "up", "down" or "both".

@@ -15,15 +15,14 @@ Output folder ``DIR``:
   and ``--resume``). Schema: :data:`SCHEMA`.
 - ``timing.parquet``: the wall-clock columns (``key``, ``wall_s``, ``mpc_p50_ms``,
   ``mpc_p99_ms``, ``mpc_solve_ms``), which differ run to run.
-- ``kpis.json``: :func:`testbed.battery.kpis.battery_kpis` plus the battery's identity.
-- ``report.html``: the static report (``testbed.battery.report``).
+- ``kpis.json``: :func:`testbed.metrics.kpis.battery_kpis` plus the battery's identity.
+- ``report.html``: the static report (``testbed.reports.report``).
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-import os
 import shlex
 import shutil
 import sys
@@ -37,12 +36,14 @@ import pyarrow.parquet as pq  # type: ignore[import-untyped]
 
 from testbed import __version__
 from testbed.battery.executor import Executor, LocalExecutor, Unit
-from testbed.battery.kpis import battery_kpis
 from testbed.battery.progress import Progress
 from testbed.battery.regress import code_sha256
 from testbed.battery.spec import Battery, EpisodeJob, plan
 from testbed.errors import InputError
-from testbed.fileio import write_atomic
+from testbed.fileio import atomic_path, write_atomic
+from testbed.loop.assist import say_untuned_gate
+from testbed.metrics.kpis import battery_kpis
+from testbed.reports.report import write_report
 from testbed.scenario import Mode
 
 EPISODES_DIR = "episodes"
@@ -92,11 +93,10 @@ def _check_model(model: Path | None, source: str) -> None:
         return
     if not model.is_file():
         raise InputError(source, "model", f"model file not found: {model}")
+    # lazy: torch loads only when the battery names a model
     from testbed.predict.model import TrajectoryModel
 
     TrajectoryModel.load(model)  # InputError naming the file: wrong version, corrupt
-    from testbed.loop.assist import say_untuned_gate
-
     say_untuned_gate(model)
 
 
@@ -183,11 +183,8 @@ def _table(rows: list[dict[str, Any]], schema: pa.Schema) -> pa.Table:
 
 
 def _write_parquet(table: pa.Table, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.partial")
-    pq.write_table(table, tmp, compression="zstd")
-    with tmp.open("rb") as fh:
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        pq.write_table(table, tmp, compression="zstd")
 
 
 def consolidate(out: Path, units: list[Unit], head: dict[str, Any]
@@ -275,8 +272,6 @@ def run_battery(path: str | Path, out: str | Path, *, workers: int = 1,
     rows, kpis = consolidate(out, units, head)
     page = None
     if report:
-        from testbed.battery.report import write_report
-
         page = write_report(out)
     return BatteryResult(out, rows, kpis, len(todo), len(done), page)
 
@@ -308,11 +303,12 @@ def print_summary(result: BatteryResult) -> None:
 
     print(f"{o['episodes']} episodes ({result.ran} run, {result.kept} kept from before), "
           f"{o['failed_episodes']} failed, {o['pairs']} pairs")
-    for name in ("hazard_rate", "prevented_rate", "induced_rate", "intervention_rate",
-                 "nuisance_rate", "warning_rate", "collision_rate"):
-        print(f"  {name:<18} {pct(o[name])}")
-    print(f"  interventions/km   {o['interventions_per_km']}")
-    print(f"  MPC p50/p99        {o['mpc_p50_ms']} / {o['mpc_p99_ms']} ms "
+    for name in ("pair_collision_rate", "collision_prevented_rate", "induced_rate",
+                 "intervention_rate", "nuisance_no_collision_rate", "warning_rate",
+                 "collision_rate", "offroad_rate"):
+        print(f"  {name:<26} {pct(o[name])}")
+    print(f"  {'interventions/km':<26} {o['interventions_per_km']}")
+    print(f"  {'MPC p50/p99':<26} {o['mpc_p50_ms']} / {o['mpc_p99_ms']} ms "
           f"({o['mpc_solves']} solves, {o['mpc_failures']} failures)")
     print(f"results in {result.out}/ (episodes.parquet, kpis.json, episodes/)")
     if result.report is not None:

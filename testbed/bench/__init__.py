@@ -5,6 +5,6 @@
 - :mod:`testbed.bench.sensors`: the sensor suite with and without cameras.
 - :mod:`testbed.bench.predictor`: the online predictor.
 - :mod:`testbed.bench.battery`: battery throughput and parallel efficiency.
-- ``testbed.control.bench``: the MPC solvers; ``testbed.envs.bench``: the environments.
+- :mod:`testbed.bench.mpc`: the MPC solvers; :mod:`testbed.bench.envs`: the environments.
 - :mod:`testbed.bench.machine`: the ``machine`` entry every bench JSON starts with.
 """

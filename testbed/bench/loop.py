@@ -79,7 +79,8 @@ def _scenario(path: str, warmup_s: float | None, duration_s: float | None = None
 
 def _closed_loop(args: tuple[str, str, bool, int, float, str | None, float | None]
                  ) -> dict[str, Any]:
-    from testbed.loop.episode import TICK_STAGES, run_episode
+    from testbed.loop.episode import run_episode
+    from testbed.loop.result import TICK_STAGES
     from testbed.loop.setup import prepare
     from testbed.scenario import Mode
 

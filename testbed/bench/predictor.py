@@ -19,7 +19,7 @@ from testbed.fileio import write_atomic
 def _time_predictor(args: tuple[list[Any], Any, str | None]) -> dict[str, Any]:
     from testbed.datatypes import DriverInput
     from testbed.predict.model import ModelSpec, TrajectoryModel, use_threads
-    from testbed.sensors.camera import CameraConfig
+    from testbed.scenario.sensors import CameraConfig
     from testbed.sensors.suite import SensorSuite
 
     states, geometry, model_path = args

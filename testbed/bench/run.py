@@ -48,7 +48,7 @@ from testbed.fileio import write_atomic
 HEADLINE = "sumo-assisted-cameras-20"
 BUDGET_MS = 100.0
 def _mpc_rows(quick: bool) -> list[dict[str, Any]]:
-    from testbed.control.bench import mpc_grid
+    from testbed.bench.mpc import mpc_grid
 
     one_core()
     return mpc_grid(quick=quick)

@@ -20,7 +20,7 @@ SENSOR_PASSES = 3  # timing passes over the recorded ticks; each tick's least co
 
 def _record_states(args: tuple[str, int, int]) -> tuple[list[Any], Any]:
     """World states of ``ticks`` closed-loop ticks (driver-only) and the map."""
-    from testbed.sensors.contact_sheet import recorded_states
+    from testbed.loop.scene import recorded_states
 
     path, seed, ticks = args
     return recorded_states(Path(path), seed, ticks)
@@ -29,7 +29,7 @@ def _record_states(args: tuple[str, int, int]) -> tuple[list[Any], Any]:
 def _time_sensors(args: tuple[list[Any], Any, str, bool]) -> dict[str, Any]:
     from testbed.datatypes import DriverInput
     from testbed.scenario import Weather
-    from testbed.sensors.camera import CameraConfig
+    from testbed.scenario.sensors import CameraConfig
     from testbed.sensors.suite import SensorSuite
 
     states, geometry, weather, cameras = args

@@ -14,10 +14,10 @@ import enum
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Protocol
 
 import numpy as np
 
+from testbed.control.base import CoPilot
 from testbed.control.corridor import Corridor
 from testbed.control.fallback import (
     DEFAULT_FALLBACK,
@@ -28,10 +28,10 @@ from testbed.control.fallback import (
     to_limits,
 )
 from testbed.control.gate import DEFAULT_GATE, Gate, GateConfig
-from testbed.control.motion import ConstantTurnRate, OdometryPredictor, UserMotion
+from testbed.control.motion import ConstantTurnRate, UserMotion
 from testbed.control.mpc import DEFAULT_MPC, QP_PIQP_RTI, Mpc, MpcConfig, SolverConfig
 from testbed.control.risk import DEFAULT_RISK, RiskConfig, RiskMonitor
-from testbed.control.scoring import PredictionScorer
+from testbed.control.track import PredictionTrack
 from testbed.datatypes import (
     AppliedControl,
     Decision,
@@ -44,7 +44,8 @@ from testbed.datatypes import (
     SensorFrame,
     WorldState,
 )
-from testbed.loop.episode import CoPilot
+from testbed.predict.base import Predictor
+from testbed.predict.odometry import OdometryPredictor
 from testbed.sim.dynamics import DEFAULT_VEHICLE, VehicleParams
 
 
@@ -82,13 +83,6 @@ TOPIC_DECISION = "/copilot/decision"
 TOPIC_INTERVENTION = "/copilot/intervention"
 
 
-class Predictor(Protocol):
-    """Anything with ``predict(world, frame) -> Prediction`` (e.g. OdometryPredictor); a
-    ValueError means no usable prediction this tick."""
-
-    def predict(self, world: WorldState, frame: SensorFrame | None) -> Prediction: ...
-
-
 def magnitude(a: AppliedControl, b: AppliedControl) -> float:
     """|delta_a - delta_b| + |accel_a - accel_b| / 10 (see ``Intervention.magnitude``)."""
     return (abs(a.road_wheel_angle_rad - b.road_wheel_angle_rad)
@@ -116,7 +110,7 @@ class ParallelAutonomy(CoPilot):
     config: CoPilotConfig = DEFAULT_COPILOT
     vehicle: VehicleParams = DEFAULT_VEHICLE
     corridor: Corridor | None = None
-    predictor: Predictor | OdometryPredictor = field(default_factory=OdometryPredictor)
+    predictor: Predictor = field(default_factory=OdometryPredictor)
     motion: UserMotion = field(default_factory=ConstantTurnRate)
     predictor_label: str = "odometry-ctrv"
     shadow: bool = False
@@ -127,7 +121,7 @@ class ParallelAutonomy(CoPilot):
     _plan: FloatArray | None = field(default=None, init=False)
     _plan_age: int = field(default=0, init=False)
     _driver: AppliedControl | None = field(default=None, init=False)
-    scorer: PredictionScorer = field(default_factory=PredictionScorer, init=False)
+    track: PredictionTrack = field(default_factory=PredictionTrack, init=False)
 
     def __post_init__(self) -> None:
         self.monitor = RiskMonitor(self.config.risk, self.motion, self.vehicle)
@@ -145,7 +139,7 @@ class ParallelAutonomy(CoPilot):
         self.interventions.clear()
         self._frame, self._prev, self._plan, self._plan_age = None, None, None, 0
         self._driver = None
-        self.scorer.reset()
+        self.track.reset()
 
     def observe(self, frame: SensorFrame) -> None:
         """This tick's sensor frame, for the predictor (call before ``correct``)."""
@@ -163,7 +157,7 @@ class ParallelAutonomy(CoPilot):
         self._frame = None
         self._driver = control
         ego = world.ego
-        self.scorer.add(world.time_s, ego.x_m, ego.y_m, ego.heading_rad, prediction)
+        self.track.add(world.time_s, ego.x_m, ego.y_m, ego.heading_rad, prediction)
         risk = self.monitor.assess(world, prediction, control)
         t2 = clock()
         decision = self.gate.decide(risk)
@@ -231,8 +225,8 @@ class ParallelAutonomy(CoPilot):
         integral of the per-tick magnitude over time), warnings (onsets of WARN), predictor
         (``predictor_label``),
         first_intervention_s, first_warning_s (tick times, None when none), mpc
-        {solves, iterations, failures, fallbacks, shifted, soft}, and prediction_errors
-        (``{expert or "mixture": {ade_m, fde_m, n}}``, see ``testbed.control.scoring``).
+        {solves, iterations, failures, fallbacks, shifted, soft}. The loop adds
+        prediction_errors, scored from :meth:`prediction_track`.
         """
         actions = [d.action for d in self.decisions]
         onsets = {a: sum(1 for i, x in enumerate(actions)
@@ -255,8 +249,11 @@ class ParallelAutonomy(CoPilot):
                     "failures": by[MpcStatus.SHIFTED] + by[MpcStatus.FALLBACK],
                     "fallbacks": by[MpcStatus.FALLBACK], "shifted": by[MpcStatus.SHIFTED],
                     "soft": by[MpcStatus.SOFT]},
-            "prediction_errors": self.scorer.errors(),
         }
+
+    def prediction_track(self) -> PredictionTrack:
+        """Every tick's pose and prediction (scored by ``testbed.metrics.prediction``)."""
+        return self.track
 
     def timing(self) -> dict[str, object]:
         """Wall-clock figures of the episode's MPC solves (differ run to run): solves,

@@ -1,9 +1,6 @@
-"""Predicted motion for the control stack: the ego's odometry stand-in prediction and the
-other road users' future footprints.
-
-Everything here is numpy only. The CTRV formula is the odometry expert's
-(``testbed.predict.odometry``), restated because ``testbed.predict`` imports torch and the
-control stack must not.
+"""Predicted motion of the other road users for the control stack: their future
+footprints (constant velocity, or constant turn rate and velocity along the CTRV arc of
+``testbed.predict.odometry``). Numpy only.
 """
 
 from __future__ import annotations
@@ -14,83 +11,8 @@ from typing import Protocol
 
 import numpy as np
 
-from testbed.datatypes import FloatArray, Prediction, RoadUsers, SensorFrame, WorldState
-
-#: The arbiter's threshold on the chosen expert's estimated error (the paper's 2.54 m,
-#: ``testbed.predict.arbiter.UNCERTAIN_THRESHOLD_M``).
-UNCERTAIN_THRESHOLD_M = 2.54
-
-#: Default horizons: 0.1 s to 3 s in 0.1 s steps.
-DEFAULT_HORIZONS_S = np.round(np.arange(1, 31) * 0.1, 10)
-
-
-def ctrv_xy(speed_mps: float, yaw_rate_radps: float, times_s: FloatArray) -> FloatArray:
-    """[T, 2] ego-frame positions under constant speed and yaw rate (exact through w = 0)."""
-    angle = yaw_rate_radps * times_s
-    arc = speed_mps * times_s
-    x = arc * np.sinc(angle / np.pi)
-    y = arc * np.sin(0.5 * angle) * np.sinc(0.5 * angle / np.pi)
-    return np.stack([x, y], axis=-1)
-
-
-@dataclass(frozen=True, slots=True)
-class OdometryPredictor:
-    """A stand-in for the online predictor: the odometry (CTRV) expert alone, with an
-    estimated error that grows with the horizon: e0 + e1 t + e2 t^2 min(1, v / v_ref)
-    metres. The quadratic term is what the driver's changes of speed and yaw rate add
-    over the horizon; it fades below ``error_speed_ref_mps`` because a car creeping in a
-    queue or standing at a stop line moves little within 3 s (without the fade, the
-    spread of a standing car reaches into the car queued ahead of it and the gate
-    intervenes for as long as the queue stands).
-
-    Speed and yaw rate come from the IMU when its frame is valid, else from the CAN wheel
-    speed (yaw rate 0), else from the world's ego state; each step down the chain
-    multiplies the error estimate by ``degraded_factor``, so sensor faults lower the
-    confidence.
-
-    Attributes:
-        horizons_s: [H] prediction horizons.
-        error_coeffs: (e0, e1, e2) of the error estimate.
-        degraded_factor: error multiplier per missing sensor.
-        uncertain_threshold_m: the arbiter's threshold for ``uncertain``.
-        error_speed_ref_mps: speed at and above which the quadratic term is full.
-    """
-
-    horizons_s: tuple[float, ...] = tuple(DEFAULT_HORIZONS_S.tolist())
-    error_coeffs: tuple[float, float, float] = (0.05, 0.15, 0.12)
-    degraded_factor: float = 2.0
-    uncertain_threshold_m: float = UNCERTAIN_THRESHOLD_M
-    error_speed_ref_mps: float = 5.0
-
-    def __post_init__(self) -> None:
-        if not self.error_speed_ref_mps > 0:
-            raise ValueError("OdometryPredictor.error_speed_ref_mps must be > 0")
-        h = np.asarray(self.horizons_s)
-        if h.ndim != 1 or len(h) == 0 or h[0] <= 0 or np.any(np.diff(h) <= 0):
-            raise ValueError("OdometryPredictor.horizons_s must be > 0 and increasing")
-        if min(self.error_coeffs) < 0 or self.degraded_factor < 1.0:
-            raise ValueError("OdometryPredictor: error coefficients >= 0, factor >= 1")
-
-    def predict(self, world: WorldState, frame: SensorFrame | None = None) -> Prediction:
-        """The ego's predicted future positions (ego frame) and their estimated error."""
-        speed, yaw_rate, degraded = world.ego.speed_mps, world.ego.yaw_rate_radps, 0
-        if frame is not None:
-            imu, can = frame.imu, frame.can
-            if imu.valid and math.isfinite(imu.speed_mps) and math.isfinite(imu.yaw_rate_radps):
-                speed, yaw_rate = max(imu.speed_mps, 0.0), imu.yaw_rate_radps
-            elif can.valid and math.isfinite(can.wheel_speed_mps):
-                speed, yaw_rate, degraded = max(can.wheel_speed_mps, 0.0), 0.0, 1
-            else:
-                degraded = 2
-        t = np.asarray(self.horizons_s)
-        e0, e1, e2 = self.error_coeffs
-        fade = min(1.0, speed / self.error_speed_ref_mps) if math.isfinite(speed) else 1.0
-        err = (e0 + e1 * t + e2 * t * t * fade) * self.degraded_factor ** degraded
-        return Prediction(
-            time_s=world.time_s, horizons_s=t, experts=("odometry",),
-            mean_xy=ctrv_xy(speed, yaw_rate, t)[None], samples_xy=np.zeros((0, len(t), 2)),
-            error_m=err[None], chosen=np.zeros(len(t), np.int64),
-            uncertain=err >= self.uncertain_threshold_m)
+from testbed.datatypes import FloatArray, RoadUsers, WorldState
+from testbed.predict.odometry import ctrv_offsets
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -216,8 +138,7 @@ class ConstantTurnRate:
         t_turn = np.where(np.abs(w[:, None]) > 1e-9,
                           angle / np.where(np.abs(w) > 1e-9, w, 1.0)[:, None], t[None, :])
         arc = speed[:, None] * t_turn
-        fwd = arc * np.sinc(angle / np.pi)
-        left = arc * np.sin(0.5 * angle) * np.sinc(0.5 * angle / np.pi)
+        fwd, left = ctrv_offsets(arc, angle)
         rest = speed[:, None] * (t[None, :] - t_turn)  # straight on after the cap
         fwd = fwd + rest * np.cos(angle)
         left = left + rest * np.sin(angle)

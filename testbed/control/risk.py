@@ -17,6 +17,7 @@ from testbed.control.motion import (
     sanitise_users,
 )
 from testbed.datatypes import AppliedControl, FloatArray, Prediction, Risk, WorldState
+from testbed.predict.odometry import DEFAULT_HORIZONS_S
 from testbed.sim.dynamics import DEFAULT_VEHICLE, VehicleParams, bicycle_positions
 from testbed.sim.geometry import boxes_overlap, time_to_collision
 
@@ -137,10 +138,10 @@ class RiskMonitor:
                 and control.accel_mps2 <= self.config.standstill_accel_mps2):
             # A standing car held by its driver: whatever runs into it is not the driver's
             # doing, and no correction of the driver's input would avoid it.
-            conf = _confidence(prediction, 30) if valid else 0.0
+            conf = _confidence(prediction, len(DEFAULT_HORIZONS_S)) if valid else 0.0
             return Risk(world.time_s, 0.0, 0.0, math.inf, math.inf, conf, "", 0, valid)
         horizons = (np.asarray(prediction.horizons_s) if prediction is not None
-                    else np.round(np.arange(1, 31) * 0.1, 10))
+                    else DEFAULT_HORIZONS_S)
         fc = self.forecast(world, horizons)
         hold_xy, hold_heading = hold_rollout(world, control, horizons, self.vehicle)
         if len(fc) == 0:

@@ -28,6 +28,7 @@ import pyarrow as pa  # type: ignore[import-untyped]
 import pyarrow.parquet as pq  # type: ignore[import-untyped]
 
 from testbed.errors import InputError
+from testbed.fileio import fsync_dir, write_json_atomic
 from testbed.logs.dataset_cut import (
     CAN_FIELDS,
     FUTURE_S,
@@ -82,26 +83,6 @@ META_COLUMNS = {
     "accel_long_mps2": "float64: true longitudinal acceleration [m/s^2]",
     "accel_lat_mps2": "float64: true lateral acceleration [m/s^2]",
 }
-
-
-def write_json_atomic(path: Path, payload: Any) -> None:
-    """JSON (sorted keys, no NaN) written to a temp name, fsynced and renamed."""
-    tmp = path.with_name("." + path.name + ".tmp")
-    with open(tmp, "w", encoding="utf-8") as fh:
-        json.dump(payload, fh, indent=1, sort_keys=True, allow_nan=False)
-        fh.write("\n")
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-    _fsync_dir(path.parent)
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 def shard_name(index: int) -> str:
@@ -162,11 +143,11 @@ def write_shard(root: Path, index: int, samples: EpisodeSamples, first_sample: i
     entry = {"name": shard_name(index), "samples": len(samples), "first_sample": first_sample,
              "end": list(end), "sha256": files}
     write_json_atomic(tmp / "info.json", entry)
-    _fsync_dir(tmp)
+    fsync_dir(tmp)
     if final.exists():
         shutil.rmtree(final)
     os.replace(tmp, final)
-    _fsync_dir(shards)
+    fsync_dir(shards)
     return entry
 
 

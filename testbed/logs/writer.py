@@ -40,6 +40,7 @@ from testbed.datatypes import (
     ImuFrame,
     RoadUsers,
     SensorFrame,
+    WorldState,
 )
 
 MAP_FRAME = "map"
@@ -437,6 +438,24 @@ class EpisodeLogWriter:
         if topic in RESERVED_TOPICS:
             raise LogError(f"{self.partial}: topic {topic} is written by a typed method")
         self._add(topic, "testbed.Json", time_ns(time_s), payload)
+
+    def write_tick(self, state: WorldState, driver: DriverInput, control: AppliedControl,
+                   frame: SensorFrame, eyes_on_road: bool, ttc_s: float,
+                   extra: list[tuple[str, dict[str, object]]]) -> None:
+        """Everything the car logs at one tick, stamped with the tick's time: the ego,
+        the other road users, the driver's input, the applied control, the sensors, the
+        tick's metrics and ``extra`` (topic, JSON) messages (the co-pilot's)."""
+        t = state.time_s
+        self.write_ego(t, state.ego)
+        self.write_others(t, state.others)
+        self.write_driver(t, driver)
+        self.write_control(t, control)
+        self.write_sensors(frame)
+        self.write_json(TOPIC_METRICS, t, {
+            "time_s": t, "ttc_s": None if math.isinf(ttc_s) else ttc_s,
+            "road_users": len(state.others), "eyes_on_road": eyes_on_road})
+        for topic, payload in extra:
+            self.write_json(topic, t, payload)
 
     def write_image(self, topic: str, time_s: float, jpeg_bytes: bytes, frame_id: str) -> None:
         """One JPEG camera frame as ``foxglove.CompressedImage``."""

@@ -1,9 +1,9 @@
 """The co-pilot of an episode, built from its setup: which predictor, which settings.
 
-``assisted`` mode runs ``testbed.control.ParallelAutonomy`` with:
+``assisted`` mode runs ``testbed.control.copilot.ParallelAutonomy`` with:
 - the predictor: the trained ``testbed.predict.model.TrajectoryModel`` when a model file
   is given (``assistance.model`` in the scenario, or ``testbed run --model``), else the
-  odometry (CTRV) stand-in ``testbed.control.OdometryPredictor``; the summary's
+  odometry (CTRV) stand-in ``testbed.predict.odometry.OdometryPredictor``; the summary's
   ``predictor`` says which; each has its own gate (``MODEL_GATE``, ``DEFAULT_GATE`` in
   ``testbed.control.gate``), the scenario's ``assistance`` thresholds override either;
 - the MPC without a wall-clock deadline unless ``assistance.mpc_deadline_s`` sets one: a
@@ -17,26 +17,18 @@ import dataclasses
 import hashlib
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
-from testbed.datatypes import Prediction, SensorFrame, WorldState
-from testbed.loop.episode import CoPilot, PassThrough
+from testbed.control.base import CoPilot, PassThrough
+from testbed.control.corridor import Corridor
+from testbed.control.gate import MODEL_GATE, MODEL_GATE_TUNED_FOR, with_onset
 from testbed.loop.setup import EpisodeSetup
+from testbed.predict.base import ModelPredictor
+from testbed.predict.odometry import OdometryPredictor
 from testbed.scenario import GATE_SETTINGS, AssistanceConfig, Mode
 
-
-class ModelPredictor:
-    """The trained predictor behind the co-pilot's ``predict(world, frame)``; its
-    trajectory samples are seeded by the episode's seed (see ``make_copilot``)."""
-
-    def __init__(self, model: Any) -> None:
-        self.model = model
-
-    def predict(self, world: WorldState, frame: SensorFrame | None) -> Prediction:
-        if frame is None:
-            raise ValueError("the trained predictor needs the tick's sensor frame")
-        out: Prediction = self.model.predict(frame)
-        return out
+if TYPE_CHECKING:
+    from testbed.control.copilot import CoPilotConfig
 
 
 def model_path(setup: EpisodeSetup) -> Path | None:
@@ -52,8 +44,6 @@ def untuned_gate_note(path: Path) -> str | None:
     tuned (``MODEL_GATE``, see ``MODEL_GATE_TUNED_FOR``), or None when it is: the gate's
     settings that a scenario's ``assistance`` leaves unset come from that tuning all the
     same, and a retrained model's nuisance and prevented rates can differ a lot."""
-    from testbed.control.gate import MODEL_GATE_TUNED_FOR
-
     if hashlib.sha256(path.read_bytes()).hexdigest() == MODEL_GATE_TUNED_FOR:
         return None
     return (f"note: {path.name} is not the model the co-pilot's gate was tuned for (the "
@@ -70,11 +60,11 @@ def say_untuned_gate(path: Path | None) -> None:
 
 
 def copilot_config(assistance: AssistanceConfig, tick_s: float, trained: bool = False
-                   ) -> Any:
+                   ) -> CoPilotConfig:
     """The ``CoPilotConfig`` of the scenario's assistance settings; ``trained``: for the
     trained predictor, whose gate (``testbed.control.gate.MODEL_GATE``) was tuned for it."""
-    from testbed.control import DEFAULT_COPILOT
-    from testbed.control.gate import MODEL_GATE, with_onset
+    # lazy: casadi (testbed.control.copilot) stays out of driver-only episodes
+    from testbed.control.copilot import DEFAULT_COPILOT
 
     cfg = DEFAULT_COPILOT
     changes = {f: getattr(assistance, f) for f in GATE_SETTINGS
@@ -88,7 +78,8 @@ def make_copilot(setup: EpisodeSetup) -> CoPilot:
     """The co-pilot of ``setup.mode``: pass-through (driver-only) or parallel autonomy."""
     if setup.mode is Mode.DRIVER_ONLY:
         return PassThrough()
-    from testbed.control import Corridor, OdometryPredictor, ParallelAutonomy
+    # lazy: casadi (testbed.control.copilot) stays out of driver-only episodes
+    from testbed.control.copilot import ParallelAutonomy
 
     path = model_path(setup)
     cfg = copilot_config(setup.scenario.assistance, setup.scenario.step_s,
@@ -96,6 +87,7 @@ def make_copilot(setup: EpisodeSetup) -> CoPilot:
     if path is None:
         return ParallelAutonomy(config=cfg, corridor=Corridor.from_route(setup.route),
                                 predictor=OdometryPredictor(), predictor_label="odometry-ctrv")
+    # lazy: torch loads only for a trained model
     from testbed.predict.model import TrajectoryModel, use_threads
 
     # One intra-op thread: batch-1 inference gains nothing from more, and battery workers

@@ -13,11 +13,17 @@ previous input on the bus (:meth:`Stepper.measure`), hand it to the policy and t
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import math
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from types import TracebackType
 
+import numpy as np
+
+from testbed.control.base import CoPilot
 from testbed.datatypes import (
     AppliedControl,
     DriverInput,
@@ -28,23 +34,54 @@ from testbed.datatypes import (
 )
 from testbed.drivers import MODELS
 from testbed.logs.writer import TOPIC_META, EpisodeLogWriter
-from testbed.loop.episode import (
-    HAZARD_TTC_S,
-    CoPilot,
-    EpisodeResult,
-    _collision,
-    _log_tick,
-    _rngs,
-    _ttc,
-    _versions,
-    episode_meta,
-    make_sensors,
-)
+from testbed.loop.result import EpisodeResult, episode_summary, versions
 from testbed.loop.setup import EpisodeSetup
+from testbed.sensors.suite import SensorSuite
+from testbed.sim.base import World
 from testbed.sim.dynamics import DEFAULT_VEHICLE, powertrain
-from testbed.sim.geometry import TTC_HORIZON_S
+from testbed.sim.geometry import collision_with, world_ttc
 
 _TRACE_EVERY_S = 0.5
+
+
+def episode_rngs(seed: int
+                 ) -> tuple[np.random.Generator, np.random.Generator, np.random.Generator]:
+    """The world's, the driver's and the sensors' random generators of episode ``seed``."""
+    # Children by index: adding the sensors' stream kept the world's and driver's streams.
+    world_ss, driver_ss, sensor_ss = np.random.SeedSequence(seed).spawn(3)
+    return (np.random.default_rng(world_ss), np.random.default_rng(driver_ss),
+            np.random.default_rng(sensor_ss))
+
+
+def episode_meta(setup: EpisodeSetup) -> dict[str, object]:
+    """What the log's /episode/meta records: enough to label samples and rerun it."""
+    sc = setup.scenario
+    # The file's hash rather than its path: a moved checkout logs the same bytes.
+    src = Path(sc.source) if sc.source else None
+    digest = hashlib.sha256(src.read_bytes()).hexdigest() if src and src.is_file() else ""
+    return {"scenario": sc.name, "scenario_sha256": digest, "seed": setup.seed,
+            "backend": str(sc.backend), "mode": str(setup.mode),
+            "intersection": setup.network.name, "manoeuvre": str(setup.route.manoeuvre),
+            "driver_profile": sc.driver.profile, "weather": str(sc.weather.condition),
+            "step_s": sc.step_s, "duration_s": sc.duration_s,
+            "faults": [{"kind": str(f.kind), "onset_s": f.onset_s, "duration_s": f.duration_s}
+                       for f in sc.faults],
+            "sensors": {"can": dataclasses.asdict(sc.sensors.can),
+                        "imu": dataclasses.asdict(sc.sensors.imu),
+                        "gnss": dataclasses.asdict(sc.sensors.gnss),
+                        "cameras": sc.sensors.cameras},
+            "versions": versions(str(sc.backend))}
+
+
+def make_sensors(setup: EpisodeSetup, rng: np.random.Generator, world: World) -> SensorSuite:
+    """The scenario's sensor suite; its cameras draw the world's map."""
+    sc = setup.scenario
+    cams = sc.sensors.cameras
+    return SensorSuite(rng, sc.step_s, DEFAULT_VEHICLE, can=sc.sensors.can, imu=sc.sensors.imu,
+                       gnss=sc.sensors.gnss, faults=sc.faults,
+                       camera=sc.sensors.camera if cams else None,
+                       geometry=world.geometry if cams else None,
+                       weather=sc.weather.condition)
 
 
 @dataclass(frozen=True, slots=True)
@@ -88,7 +125,7 @@ class Stepper:
                  log: EpisodeLogWriter | None = None) -> None:
         self.setup, self.copilot, self.log = setup, copilot, log
         scenario = setup.scenario
-        world_rng, driver_rng, sensor_rng = _rngs(setup.seed)
+        world_rng, driver_rng, sensor_rng = episode_rngs(setup.seed)
         self.world = setup.make_world(world_rng)
         self.sensors = make_sensors(setup, sensor_rng, self.world)
         self.driver = MODELS.get("human")(setup.driver, setup.route, driver_rng,
@@ -139,7 +176,7 @@ class Stepper:
         state = self.world.reset()
         self.timing["reset"] = time.perf_counter() - t0
         self._state = state
-        self._ttc = _ttc(state)
+        self._ttc = world_ttc(state)
         # The whole route for where the ego starts; the goal's search window still
         # starts at the first segment, as it always has (the outputs depend on it).
         self._s, self._lateral, _ = self.setup.route.path.project(state.ego.x_m,
@@ -187,15 +224,15 @@ class Stepper:
         if log is not None:
             if self._k == 0:
                 log.write_json(TOPIC_META, state.time_s, episode_meta(setup))
-            _log_tick(log, state, inp, control, frame, eyes_on_road, self._ttc,
-                      self.copilot.log_records())
+            log.write_tick(state, inp, control, frame, eyes_on_road, self._ttc,
+                           self.copilot.log_records())
         tl = clock()
         prev = state.ego
         state = self.world.step(control)
         t3 = clock()
         self._state = state
         self.distance_m += math.hypot(state.ego.x_m - prev.x_m, state.ego.y_m - prev.y_m)
-        ttc = self._ttc = _ttc(state)
+        ttc = self._ttc = world_ttc(state)
         self.min_ttc = min(self.min_ttc, ttc)
         self.ticks.append(TickRecord(state.time_s, state.ego, inp, control, ttc,
                                      len(state.others), extras))
@@ -208,7 +245,7 @@ class Stepper:
         self._s, self._lateral, self._seg = setup.route.path.project(
             state.ego.x_m, state.ego.y_m, self._seg - 2, self._seg + 40)
         outcome: Outcome | None = None
-        self.collision_with = _collision(state)
+        self.collision_with = collision_with(state)
         if self.collision_with is not None:
             outcome = Outcome.COLLISION
         elif not setup.route.on_road(state.ego.x_m, state.ego.y_m):
@@ -223,11 +260,11 @@ class Stepper:
             timing["world"] += t3 - tl
             timing["metrics"] += t4 - t3
             self.per_tick.append((ts - t0, t1 - ts, t2 - t1, t3 - tl, t4 - t3))
-            step_s, read_s = getattr(self.world, "last_step_s", (math.nan, math.nan))
+            step_s, read_s = self.world.last_step_s
             self.per_tick_detail.append({
                 "sim_step": step_s, "sim_read": read_s,
-                "camera": getattr(self.sensors, "last_camera_s", 0.0), "log": tl - t2,
-                **getattr(self.copilot, "last_stage_s", {})})
+                "camera": self.sensors.last_camera_s, "log": tl - t2,
+                **self.copilot.last_stage_s})
             if self._s + 0.5 * state.ego.length_m >= setup.route.goal_s:
                 outcome = Outcome.GOAL
             elif self._k >= self.n_ticks:
@@ -241,7 +278,7 @@ class Stepper:
         if self._closed:
             return
         self._closed = True
-        self._warmup = self.world.warmup_s if hasattr(self.world, "warmup_s") else 0.0
+        self._warmup = self.world.warmup_s
         self.world.close()
 
     def __enter__(self) -> Stepper:
@@ -253,39 +290,15 @@ class Stepper:
 
     def result(self) -> EpisodeResult:
         """The episode's summary and trace (call after ``close``)."""
-        scenario, setup, ticks = self.setup.scenario, self.setup, self.ticks
         outcome = self.outcome or Outcome.TIMEOUT
         timing = dict(self.timing)
-        timing.update(getattr(self.world, "timing", {}))
-        timing["ticks"] = float(len(ticks))
-        duration = ticks[-1].time_s if ticks else 0.0
-        collision = outcome == Outcome.COLLISION
-        min_ttc = self.min_ttc
-        summary: dict[str, object] = {
-            "scenario": scenario.name,
-            "seed": setup.seed,
-            "backend": str(scenario.backend),
-            "mode": str(setup.mode),
-            "driver_profile": scenario.driver.profile,
-            "intersection": setup.network.name,
-            "manoeuvre": str(setup.route.manoeuvre),
-            "outcome": str(outcome),
-            "collision": collision,
-            "collision_with": self.collision_with,
-            # null: no conflict within the TTC horizon at any tick
-            "min_ttc_s": None if math.isinf(min_ttc) else round(min_ttc, 3),
-            "ttc_horizon_s": TTC_HORIZON_S,
-            "hazardous": collision or min_ttc < HAZARD_TTC_S,
-            "duration_s": round(duration, 3),
-            "distance_m": round(self.distance_m, 3),
-            "ticks": len(ticks),
-            "step_s": scenario.step_s,
-            "warmup_s": round(float(self._warmup), 3),
-            "eyes_off_road_s": round(self.eyes_off_ticks * scenario.step_s, 3),
-            **self.copilot.summary(),
-            "versions": _versions(str(scenario.backend)),
-        }
-        result = EpisodeResult(summary, ticks, self.others_trace, self._state, timing,
+        timing.update(self.world.timing)
+        timing["ticks"] = float(len(self.ticks))
+        summary = episode_summary(self.setup, self.copilot, self.ticks, outcome=outcome,
+                                  collision_with=self.collision_with, min_ttc_s=self.min_ttc,
+                                  distance_m=self.distance_m, warmup_s=self._warmup,
+                                  eyes_off_ticks=self.eyes_off_ticks)
+        result = EpisodeResult(summary, self.ticks, self.others_trace, self._state, timing,
                                self.per_tick, self.per_tick_detail)
         result.copilot_timing = self.copilot.timing()
         return result

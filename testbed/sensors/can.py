@@ -19,17 +19,11 @@ hence ``latency_s = 0`` by default.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from enum import StrEnum
 
 import numpy as np
-from pydantic import ConfigDict
 
 from testbed.datatypes import CanFrame, DriverInput, EgoState
-
-STEERING_RESOLUTION_RAD = math.radians(0.1)
-PEDAL_RESOLUTION = 1.0 / 250.0
-WHEEL_SPEED_RESOLUTION_MPS = 0.01
+from testbed.scenario.sensors import CanConfig, SteeringSource
 
 
 def quantise(value: float, resolution: float) -> float:
@@ -39,59 +33,6 @@ def quantise(value: float, resolution: float) -> float:
     0.1
     """
     return float(np.round(value / resolution) * resolution)
-
-
-class SteeringSource(StrEnum):
-    """Where the steering-wheel angle sensor reads from."""
-
-    # The column is mechanically coupled to the rack: the SAS sees the road-wheel angle
-    # times the steering ratio, including any co-pilot correction and the slew-rate lag.
-    ROAD_WHEEL = "road_wheel"
-    # The driver's commanded hand-wheel angle (a steer-by-wire car's hand-wheel sensor).
-    DRIVER = "driver"
-
-
-def _check_non_negative(owner: str, **values: float) -> None:
-    for name, v in values.items():
-        if not (math.isfinite(v) and v >= 0.0):
-            raise ValueError(f"{owner}.{name}: must be a finite number >= 0, got {v}")
-
-
-@dataclass(frozen=True, slots=True)
-class CanConfig:
-    """CAN signal model (see the module docstring for where the defaults come from).
-
-    Attributes:
-        steering_resolution_rad: steering-wheel angle LSB.
-        pedal_resolution: gas and brake pedal LSB (fraction of full travel).
-        wheel_speed_resolution_mps: wheel speed LSB.
-        steering_noise_std_rad, wheel_speed_noise_std_mps: white noise before quantising.
-        steering_source: what the steering-angle sensor measures.
-        rate_hz: update rate of the signals; at or above the tick rate they are sampled at
-            every tick, below it the last value is held.
-        latency_s: transport delay, rounded to whole ticks.
-    """
-
-    __pydantic_config__ = ConfigDict(extra="forbid")  # scenario files: unknown key = error
-
-    steering_resolution_rad: float = STEERING_RESOLUTION_RAD
-    pedal_resolution: float = PEDAL_RESOLUTION
-    wheel_speed_resolution_mps: float = WHEEL_SPEED_RESOLUTION_MPS
-    steering_noise_std_rad: float = 0.0
-    wheel_speed_noise_std_mps: float = 0.0
-    steering_source: SteeringSource = SteeringSource.ROAD_WHEEL
-    rate_hz: float = 100.0
-    latency_s: float = 0.0
-
-    def __post_init__(self) -> None:
-        _check_non_negative("CanConfig", steering_noise_std_rad=self.steering_noise_std_rad,
-                            wheel_speed_noise_std_mps=self.wheel_speed_noise_std_mps,
-                            latency_s=self.latency_s)
-        for name in ("steering_resolution_rad", "pedal_resolution",
-                     "wheel_speed_resolution_mps", "rate_hz"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0.0):
-                raise ValueError(f"CanConfig.{name}: must be a positive number, got {v}")
 
 
 class CanBus:

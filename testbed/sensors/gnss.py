@@ -14,56 +14,17 @@ error is correlated over seconds to minutes (a simplification, stated).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
-from pydantic import ConfigDict
 
 from testbed.datatypes import EgoState, GnssFrame
-
-CEP_TO_SIGMA = 1.0 / math.sqrt(2.0 * math.log(2.0))
+from testbed.scenario.sensors import GnssConfig
 
 
 def wrap_angle(a: float) -> float:
     """Wraps an angle to (-pi, pi]."""
     w = math.remainder(a, 2.0 * math.pi)
     return math.pi if w == -math.pi else w
-
-
-@dataclass(frozen=True, slots=True)
-class GnssConfig:
-    """GNSS error model (see the module docstring for where the defaults come from).
-
-    Attributes:
-        cep_m: horizontal circular error probable (50 %).
-        heading_noise_std_rad: heading white noise.
-        rate_hz: fix rate; below the tick rate the last fix is held.
-        latency_s: fix latency, rounded to whole ticks.
-    """
-
-    __pydantic_config__ = ConfigDict(extra="forbid")  # scenario files: unknown key = error
-
-    cep_m: float = 1.5
-    heading_noise_std_rad: float = math.radians(1.0)
-    rate_hz: float = 10.0
-    latency_s: float = 0.1
-
-    def __post_init__(self) -> None:
-        for name in ("cep_m", "heading_noise_std_rad", "latency_s"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0.0):
-                raise ValueError(f"GnssConfig.{name}: must be a finite number >= 0, got {v}")
-        if not (math.isfinite(self.rate_hz) and self.rate_hz > 0.0):
-            raise ValueError(f"GnssConfig.rate_hz: must be positive, got {self.rate_hz}")
-
-    @property
-    def position_sigma_m(self) -> float:
-        """Per-axis standard deviation of the position error."""
-        return self.cep_m * CEP_TO_SIGMA
-
-
-CONSUMER_GNSS = GnssConfig()
-RTK_GNSS = GnssConfig(cep_m=0.02, heading_noise_std_rad=math.radians(0.2))
 
 
 class GnssReceiver:

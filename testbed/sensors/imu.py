@@ -22,52 +22,11 @@ The IMU samples at ~100 Hz or more; the loop samples it at the tick.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
-from pydantic import ConfigDict
 
 from testbed.datatypes import EgoState, ImuFrame
-
-G_MPS2 = 9.80665
-
-
-@dataclass(frozen=True, slots=True)
-class ImuConfig:
-    """IMU noise and bias (see the module docstring for where the defaults come from).
-
-    Attributes:
-        gyro_noise_density_radps_rthz: yaw-rate white-noise density, rad/s/sqrt(Hz).
-        accel_noise_density_mps2_rthz: acceleration white-noise density, m/s^2/sqrt(Hz).
-        gyro_bias_std_radps: standard deviation of the constant yaw-rate bias.
-        accel_bias_std_mps2: standard deviation of each constant acceleration bias.
-        speed_noise_std_mps: white noise of the speed channel.
-        rate_hz: update rate (sampled at the tick when at or above the tick rate).
-        latency_s: output delay, rounded to whole ticks (MEMS filters: a few ms, so 0).
-    """
-
-    __pydantic_config__ = ConfigDict(extra="forbid")  # scenario files: unknown key = error
-
-    gyro_noise_density_radps_rthz: float = math.radians(0.015)
-    accel_noise_density_mps2_rthz: float = 200e-6 * G_MPS2
-    gyro_bias_std_radps: float = math.radians(0.1)
-    accel_bias_std_mps2: float = 0.010 * G_MPS2
-    speed_noise_std_mps: float = 0.02
-    rate_hz: float = 100.0
-    latency_s: float = 0.0
-
-    def __post_init__(self) -> None:
-        for name in ("gyro_noise_density_radps_rthz", "accel_noise_density_mps2_rthz",
-                     "gyro_bias_std_radps", "accel_bias_std_mps2", "speed_noise_std_mps",
-                     "latency_s"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0.0):
-                raise ValueError(f"ImuConfig.{name}: must be a finite number >= 0, got {v}")
-        if not (math.isfinite(self.rate_hz) and self.rate_hz > 0.0):
-            raise ValueError(f"ImuConfig.rate_hz: must be positive, got {self.rate_hz}")
-
-
-IDEAL_IMU = ImuConfig(0.0, 0.0, 0.0, 0.0, 0.0)
+from testbed.scenario.sensors import ImuConfig
 
 
 class Imu:

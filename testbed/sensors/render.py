@@ -27,7 +27,8 @@ import numpy as np
 import numpy.typing as npt
 
 from testbed.datatypes import FloatArray, WorldState
-from testbed.sensors.camera import CameraConfig, Pinhole
+from testbed.scenario.sensors import CameraConfig
+from testbed.sensors.camera import Pinhole
 from testbed.sensors.lighting import (
     Lighting,
     U8Image,

@@ -27,7 +27,7 @@ import numpy as np
 
 from testbed.datatypes import WorldState
 from testbed.scenario import FaultKind, Weather
-from testbed.sensors.camera import CameraConfig
+from testbed.scenario.sensors import CameraConfig
 from testbed.sensors.lighting import PRESETS, U8Image
 from testbed.sensors.render import Renderer
 from testbed.sim.mapgeometry import MapGeometry

@@ -40,11 +40,11 @@ from testbed.datatypes import (
     WorldState,
 )
 from testbed.scenario import FaultConfig, FaultKind, Weather
-from testbed.sensors.camera import CameraConfig
-from testbed.sensors.can import CanBus, CanConfig
+from testbed.scenario.sensors import CameraConfig, CanConfig, GnssConfig, ImuConfig
+from testbed.sensors.can import CanBus
 from testbed.sensors.faults import FaultEffects, FaultSchedule, bias_imu, drop_can, jump_gnss
-from testbed.sensors.gnss import GnssConfig, GnssReceiver
-from testbed.sensors.imu import Imu, ImuConfig
+from testbed.sensors.gnss import GnssReceiver
+from testbed.sensors.imu import Imu
 from testbed.sim.dynamics import VehicleParams
 from testbed.sim.mapgeometry import MapGeometry
 
@@ -143,6 +143,8 @@ class SensorSuite:
         # Children by index: the camera's stream (the fourth) leaves the others unchanged.
         can_rng, imu_rng, gnss_rng, camera_rng = rng.spawn(4)
         self._rig: CameraRig | None = None
+        #: wall-clock seconds of the last tick's camera capture (benchmarks; 0 without)
+        self.last_camera_s = 0.0
         if self.camera_config is not None and self.geometry is not None:
             from testbed.sensors.rig import CameraRig
 
@@ -203,7 +205,6 @@ class SensorSuite:
         faults = tuple(k.value for k in active)
         t0 = time.perf_counter()
         images = self._rig.capture(world, faults) if self._rig is not None else None
-        #: wall-clock seconds of this tick's camera capture (benchmarks; 0 without cameras)
         self.last_camera_s = time.perf_counter() - t0
         return SensorFrame(time_s=t, can=can, imu=imu, gnss=gnss, past_xy_ego=past_xy,
                            past_times_s=past_t, images=images, faults_active=faults)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import abc
+import math
 from types import TracebackType
 
 import numpy as np
@@ -21,9 +22,21 @@ class World(abc.ABC):
 
     The ego is integrated by our own kinematic bicycle from the applied control and
     pushed into the simulator each tick; everything else is the simulator's.
+
+    Attributes read by the loop:
+        route: the ego's route.
+        warmup_s: simulated seconds of background traffic before the ego started (set
+            by ``reset``).
+        timing: wall-clock seconds spent in the simulator over the episode, by stage
+            (benchmarks only; never in a summary).
+        last_step_s: wall-clock seconds of the last ``step``'s (simulation step, state
+            read); NaN before the first.
     """
 
     route: EgoRoute
+    warmup_s: float
+    timing: dict[str, float]
+    last_step_s: tuple[float, float]
 
     def __init__(self, scenario: Scenario, network: object, route: EgoRoute, net: object,
                  seed: int, rng: np.random.Generator,
@@ -40,6 +53,9 @@ class World(abc.ABC):
         self._rng = rng
         self._dt = scenario.step_s
         self._ego: EgoState | None = None  # set by reset()
+        self.warmup_s = 0.0
+        self.timing = {}
+        self.last_step_s = (math.nan, math.nan)
 
     @abc.abstractmethod
     def reset(self) -> WorldState:

@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from testbed.datatypes import FloatArray
+from testbed.datatypes import FloatArray, WorldState
 
 #: Time-to-collision search horizon.
 TTC_HORIZON_S = 6.0
@@ -125,3 +125,27 @@ def time_to_collision(cx: float, cy: float, heading: float, speed: float, length
         if t_in <= t_out:
             best = t_in
     return best
+
+
+def world_ttc(world: WorldState) -> float:
+    """The ego's time-to-collision with the nearest-in-time road user (``inf``: none
+    within :data:`TTC_HORIZON_S`)."""
+    e, o = world.ego, world.others
+    return time_to_collision(e.x_m, e.y_m, e.heading_rad, e.speed_mps, e.length_m, e.width_m,
+                             o.xy_m, o.heading_rad, o.speed_mps, o.length_m, o.width_m)
+
+
+def collision_with(world: WorldState) -> str | None:
+    """The id of a road user whose box overlaps the ego's, or None."""
+    e, o = world.ego, world.others
+    if len(o) == 0:
+        return None
+    # Only boxes whose bounding circles touch can overlap.
+    reach = 0.5 * (np.hypot(o.length_m, o.width_m) + math.hypot(e.length_m, e.width_m))
+    near = np.nonzero(np.hypot(o.xy_m[:, 0] - e.x_m, o.xy_m[:, 1] - e.y_m) <= reach)[0]
+    if len(near) == 0:
+        return None
+    hit = boxes_overlap(e.x_m, e.y_m, e.heading_rad, e.length_m, e.width_m, o.xy_m[near],
+                        o.heading_rad[near], o.length_m[near], o.width_m[near])
+    idx = np.nonzero(hit)[0]
+    return o.ids[int(near[idx[0]])] if len(idx) else None

@@ -20,16 +20,13 @@ from typing import Any
 from pydantic import ConfigDict, TypeAdapter
 
 from testbed.datatypes import Manoeuvre
-from testbed.sensors.camera import CameraConfig
-from testbed.sensors.can import CanConfig
-from testbed.sensors.gnss import GnssConfig
-from testbed.sensors.imu import ImuConfig
+from testbed.scenario.sensors import CameraConfig, CanConfig, GnssConfig, ImuConfig
 from testbed.strict_yaml import read_yaml, validate
 
 _STRICT = ConfigDict(extra="forbid")
 
 #: Library networks live here: ``scenarios/networks/<name>/network.yaml``.
-LIBRARY_DIR = Path(__file__).resolve().parents[1] / "scenarios" / "networks"
+LIBRARY_DIR = Path(__file__).resolve().parents[2] / "scenarios" / "networks"
 
 
 class Backend(enum.StrEnum):

@@ -1,20 +1,24 @@
-"""The battery's KPIs (ARCHITECTURE.md's contract), overall and per scenario class.
+"""A battery's KPIs (ARCHITECTURE.md's contract), overall and per scenario class.
 
 Computed from the rows of ``episodes.parquet`` (one per episode and mode). A *pair* is a
 job whose driver-only and assisted episodes both finished; the paired rates use pairs
 only, the per-mode figures every finished episode of that mode.
 
 Rates, each ``{"value", "low", "high", "n", "k"}`` with the 95 % Wilson interval
-(``value`` None when ``n`` is 0):
+(:mod:`testbed.metrics.rates`; ``value`` None when ``n`` is 0):
 
-- ``hazard_rate``: pairs whose driver-only episode collided (the contract's definition:
-  the driver alone collides) over all pairs (without pairs: over driver-only episodes);
-- ``prevented_rate``: hazardous pairs whose assisted episode did not collide;
+- ``pair_collision_rate``: pairs whose driver-only episode collided over all pairs
+  (without pairs: over driver-only episodes);
+- ``collision_prevented_rate``: pairs whose driver-only episode collided and whose
+  assisted episode did not, over the pairs whose driver-only episode collided (the same
+  definition as the paired evaluation's key of that name);
 - ``induced_rate``: pairs where the assisted episode collided, over the pairs whose
   driver-only episode did not (the chance that the co-pilot turns a safe drive into a
   collision);
 - ``intervention_rate``: assisted episodes with at least one intervention;
-- ``nuisance_rate``: non-hazardous pairs whose assisted episode had an intervention;
+- ``nuisance_no_collision_rate``: pairs whose driver-only episode did not collide and
+  whose assisted episode had an intervention (the paired evaluation's
+  ``nuisance_rate`` leaves out near misses as well);
 - ``warning_rate``: assisted episodes with at least one warning;
 - ``collision_rate``: collisions over the assisted episodes (driver-only ones when the
   battery is not paired); ``driver_only_collision_rate`` beside it;
@@ -39,24 +43,17 @@ from typing import Any
 
 import numpy as np
 
-from testbed.battery.calibrate import wilson
-from testbed.loop.paired import lead_time_s
+from testbed.metrics.pairs import lead_time_s
+from testbed.metrics.rates import rate
 
 DRIVER_ONLY = "driver-only"
 ASSISTED = "assisted"
 #: The rate KPIs (each a {value, low, high, n, k} object).
-RATES = ("hazard_rate", "prevented_rate", "induced_rate", "intervention_rate",
-         "nuisance_rate", "warning_rate", "collision_rate", "driver_only_collision_rate",
-         "offroad_rate")
+RATES = ("pair_collision_rate", "collision_prevented_rate", "induced_rate",
+         "intervention_rate", "nuisance_no_collision_rate", "warning_rate", "collision_rate",
+         "driver_only_collision_rate", "offroad_rate")
 #: KPIs that depend on the machine (wall clock); left out of exact comparisons.
 TIMING_KPIS = ("mpc_p50_ms", "mpc_p99_ms")
-
-
-def rate(k: int, n: int) -> dict[str, Any]:
-    """A rate with its 95 % Wilson interval."""
-    lo, hi = wilson(k, n)
-    return {"value": round(k / n, 6) if n else None, "low": round(lo, 6) if n else None,
-            "high": round(hi, 6) if n else None, "n": int(n), "k": int(k)}
 
 
 def _mean(values: Iterable[float | None]) -> float | None:
@@ -88,11 +85,12 @@ def kpis(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     leads = [lead_time_s(d, a) for d, a in haz]
     out: dict[str, Any] = {
         "episodes": len(rows), "failed_episodes": len(rows) - len(ok), "pairs": len(pairs),
-        "hazard_rate": hazard,
-        "prevented_rate": rate(sum(not a["collision"] for _, a in haz), len(haz)),
+        "pair_collision_rate": hazard,
+        "collision_prevented_rate": rate(sum(not a["collision"] for _, a in haz), len(haz)),
         "induced_rate": rate(sum(bool(a["collision"]) for _, a in safe), len(safe)),
         "intervention_rate": rate(sum(r["interventions"] > 0 for r in ast), len(ast)),
-        "nuisance_rate": rate(sum(a["interventions"] > 0 for _, a in safe), len(safe)),
+        "nuisance_no_collision_rate": rate(sum(a["interventions"] > 0 for _, a in safe),
+                                           len(safe)),
         "warning_rate": rate(sum(r["warnings"] > 0 for r in ast), len(ast)),
         "collision_rate": (rate(sum(bool(r["collision"]) for r in ast), len(ast)) if ast
                            else rate(sum(bool(r["collision"]) for r in drv), len(drv))),

@@ -44,9 +44,12 @@ from typing import Any
 
 import numpy as np
 
-from testbed.battery import report_plots as plots
+from testbed.datatypes import WorldState
 from testbed.errors import InputError
 from testbed.fileio import write_atomic
+from testbed.logs.reader import read_log
+from testbed.predict.odometry import OdometryPredictor
+from testbed.reports import plots
 
 REPORT_NAME = "report.html"
 
@@ -329,8 +332,6 @@ _LOGS: dict[Path, tuple[frozenset[str], Any]] = {}
 def _read_log(path: Path, topics: Sequence[str]) -> Any:
     """The log at ``path`` with at least ``topics`` decoded; the last read is kept for
     the next section (reading a log, CRCs and decompression, is most of a report's cost)."""
-    from testbed.logs.reader import read_log
-
     got = _LOGS.get(path)
     if got is not None and got[0] >= frozenset(topics):
         return got[1]
@@ -415,8 +416,6 @@ def _spread(mean_xy: np.ndarray, error_m: np.ndarray) -> np.ndarray:
 
 def _prediction_figure(res: BatteryResults, row: dict[str, Any]) -> tuple[bytes | None, str]:
     """The trajectory figure of one assisted episode and its caption."""
-    from testbed.datatypes import WorldState
-
     path = res.log_path(row)
     if path is None:
         return None, "no log"
@@ -426,6 +425,7 @@ def _prediction_figure(res: BatteryResults, row: dict[str, Any]) -> tuple[bytes 
         return None, "the log has no ego or sensor topics"
     frames = log.sensor_frames(images=False)
     if model_path is not None:
+        # lazy: torch loads only when the battery has a trained model
         from testbed.predict.model import TrajectoryModel
 
         model = TrajectoryModel.load(model_path).reseed(int(row.get("seed") or 0))
@@ -435,8 +435,6 @@ def _prediction_figure(res: BatteryResults, row: dict[str, Any]) -> tuple[bytes 
                    "true path (red) over the prediction horizon; grey: the last seconds "
                    "driven and the other road users at the frame's time.")
     else:
-        from testbed.control import OdometryPredictor
-
         model, odo = None, OdometryPredictor()
         horizon = float(odo.horizons_s[-1])
         caption = ("No trained model in this battery (" + esc(why) + "): the co-pilot ran the "

@@ -46,14 +46,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from testbed.battery.calibrate import wilson
-from testbed.battery.paired import SHADOW, PairedJob, job_key, run_job, run_journalled
 from testbed.battery.progress import Progress
-from testbed.battery.shadow import EPISODE_FIELDS, risks
 from testbed.control.gate import DEFAULT_GATE, MODEL_GATE, Gate, GateConfig, with_onset
 from testbed.datatypes import GateAction, Risk
 from testbed.errors import InputError, SimulationError
+from testbed.experiments.episodes import job_key
+from testbed.experiments.journal import run_journalled
+from testbed.experiments.paired import SHADOW, PairedJob, run_job
+from testbed.experiments.shadow import EPISODE_FIELDS, risks
 from testbed.fileio import write_atomic
+from testbed.metrics.rates import rate
 
 #: The settings tried (each combination), by ``GateConfig`` field.
 GRID: dict[str, tuple[Any, ...]] = {
@@ -106,10 +108,8 @@ def score(records: Sequence[dict[str, Any]], ticks: Sequence[Sequence[Risk]],
         covered += lead is not None and lead >= lead_min_s
         if rec["collision"]:
             leads[f"{rec['scenario']}:{rec['seed']}"] = lead
-    lo, hi = wilson(nuisance, n_safe)
     return {"changes": changes, "nuisance": nuisance, "non_hazardous": n_safe,
-            "nuisance_rate": round(nuisance / n_safe, 4) if n_safe else None,
-            "nuisance_ci95": [round(lo, 4), round(hi, 4)],
+            "nuisance_rate": rate(nuisance, n_safe),
             "hazardous_covered": covered, "hazardous": n_haz, "collision_leads": leads}
 
 
@@ -208,9 +208,7 @@ def tune_gate(scenarios: list[str], profile: str, seeds: int, workers: int, out:
     journal = out / f"{name}.jobs.jsonl"
     header = {"profile": profile, "cameras": cameras, "assistance": dict(assistance),
               "mode": SHADOW}
-    results = run_journalled(jobs, lambda j: job_key(j.scenario, j.seed, j.mode),
-                             lambda r: job_key(r["scenario_file"], r["seed"], SHADOW),
-                             journal, header, resume, workers, "shadow", run_job)
+    results = run_journalled(jobs, journal, header, resume, workers, "shadow", run_job)
     failures = [r for r in results if r["failed"]]
     records = sorted((r for r in results if not r["failed"]),
                      key=lambda r: (r["scenario_file"], r["seed"]))
@@ -257,10 +255,15 @@ def candidates(front: Sequence[dict[str, Any]], k: int, lead_min_s: float,
     """The ``k`` frontier settings (not the default) whose replayed nuisance meets
     ``nuisance_target`` that cover the most collisions, then the most hazardous
     episodes, then have the least nuisance."""
-    ok = [r for r in front if r["changes"] and r["nuisance_rate"] is not None
-          and r["nuisance_rate"] <= nuisance_target]
+    ok = [r for r in front if r["changes"] and _within(r, nuisance_target)]
     return sorted(ok, key=lambda r: (-len(_covered(r, lead_min_s)), -r["hazardous_covered"],
                                      r["nuisance"]))[:k]
+
+
+def _within(row: dict[str, Any], nuisance_target: float) -> bool:
+    """Whether a setting's replayed nuisance rate is known and at most the target."""
+    value = row["nuisance_rate"]["value"]
+    return value is not None and value <= nuisance_target
 
 
 def _check_mode(changes: dict[str, Any]) -> str:
@@ -279,8 +282,15 @@ class CheckJob:
     def key(self) -> str:
         return job_key(self.job.scenario, self.job.seed, _check_mode(dict(self.changes)))
 
+    @property
+    def timeout_s(self) -> float:
+        return self.job.timeout_s
 
-def run_check(c: CheckJob) -> dict[str, object]:
+    def failed_row(self, cause: str, detail: str = "") -> dict[str, Any]:
+        return {**self.job.failed_row(cause, detail), "check": _check_mode(dict(self.changes))}
+
+
+def run_check(c: CheckJob) -> dict[str, Any]:
     """One check episode in a worker process (``run_job``, tagged with its changes)."""
     return {**run_job(c.job), "check": _check_mode(dict(c.changes))}
 
@@ -301,10 +311,8 @@ def closed_loop_check(records: Sequence[dict[str, Any]], cands: Sequence[dict[st
             for c in cands for r in colls]
     header = {"profile": profile, "cameras": cameras, "assistance": dict(assistance),
               "base_gate": dataclasses.asdict(base)}  # the changes are to this gate
-    results = run_journalled(jobs, lambda j: j.key,
-                             lambda r: job_key(r["scenario_file"], r["seed"], r["check"]),
-                             journal, header, resume or journal.exists(), workers, "check",
-                             run_check)
+    results = run_journalled(jobs, journal, header, resume or journal.exists(), workers,
+                             "check", run_check)
     out = []
     for c in cands:
         mode = _check_mode(c["changes"])
@@ -328,8 +336,7 @@ def pick_checked(checked: Sequence[dict[str, Any]], prevented_target: float,
     does: the default."""
     def meets(c: dict[str, Any]) -> bool:
         n = c["checked_collisions"]
-        return (not c["check_failed"] and c["nuisance_rate"] is not None
-                and c["nuisance_rate"] <= nuisance_target
+        return (not c["check_failed"] and _within(c, nuisance_target)
                 and (n == 0 or c["prevented"] / n >= prevented_target))
 
     ok = [c for c in checked if meets(c)]
@@ -343,10 +350,11 @@ def _changes(ch: dict[str, Any]) -> str:
 
 def _row(r: dict[str, Any], default: dict[str, Any], lead_min_s: float,
          label: str = "") -> str:
-    lo, hi = r["nuisance_ci95"]
+    nr = r["nuisance_rate"]
+    lo, hi = (nr["low"], nr["high"]) if nr["value"] is not None else (0.0, 1.0)
     ncoll = len(r["collision_leads"])
     return (f"| {label}{_changes(r['changes'])} | {r['nuisance']}/{r['non_hazardous']} "
-            f"({100 * (r['nuisance_rate'] or 0):.0f}% [{100 * lo:.0f}-{100 * hi:.0f}]) | "
+            f"({100 * (nr['value'] or 0):.0f}% [{100 * lo:.0f}-{100 * hi:.0f}]) | "
             f"{len(_covered(r, lead_min_s))}/{ncoll} | "
             f"{r['hazardous_covered']}/{r['hazardous']} | "
             f"{'yes' if admissible(r, default, lead_min_s) else 'no'} |")

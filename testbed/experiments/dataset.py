@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
-import traceback
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass
@@ -28,7 +27,12 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from testbed.battery.executor import DEFAULT_TIMEOUT_S, LocalExecutor
+from testbed.battery.progress import Progress
+from testbed.battery.spec import EpisodeJob, plan
 from testbed.errors import InputError
+from testbed.experiments.journal import episode_counts
+from testbed.fileio import write_json_atomic
 from testbed.logs import dataset_store as store
 from testbed.logs.dataset_cut import (
     CAN_FIELDS,
@@ -44,6 +48,9 @@ from testbed.logs.dataset_cut import (
 )
 from testbed.logs.reader import read_log
 from testbed.logs.writer import CAMERAS, LogError
+from testbed.loop.episode import run_episode
+from testbed.loop.setup import prepare
+from testbed.scenario import Mode
 
 LOGS_DIR = "logs"
 LOG_NAME = "episode.mcap"
@@ -79,38 +86,51 @@ def _log_sources(paths: list[Path], root: Path) -> list[LogSource]:
 
 # --- battery: run the jobs into logs ------------------------------------------------------
 
-def _run_job(task: tuple[Any, str]) -> dict[str, object]:
+@dataclass(frozen=True, slots=True)
+class _LogJob:
+    """A battery job to run driver-only into its log (a task of the battery's executor)."""
+
+    job: EpisodeJob
+    log_path: str
+
+    @property
+    def key(self) -> str:
+        return self.job.id
+
+    @property
+    def timeout_s(self) -> float:
+        return DEFAULT_TIMEOUT_S
+
+    def failed_row(self, cause: str, detail: str = "") -> dict[str, Any]:
+        return {"job_id": self.job.id, "class_name": self.job.class_name,
+                "seed": self.job.seed, "failed": True, "error": cause,
+                "traceback": detail[-4000:]}
+
+
+def _run_log_job(task: _LogJob) -> dict[str, Any]:
     """Run one battery job driver-only into its log (in a fresh worker process)."""
-    job, log_path = task
-    from testbed.loop.episode import run_episode
-    from testbed.loop.setup import prepare
-    from testbed.scenario import Mode
-
-    try:
-        path = Path(log_path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        setup = prepare(job.scenario, seed=job.seed, mode=Mode.DRIVER_ONLY)
-        summary = run_episode(setup, log_path=path).summary
-        return {**summary, "job_id": job.id, "failed": False}
-    except Exception as exc:  # reported per job; the others go on
-        return {"job_id": job.id, "class_name": job.class_name, "seed": job.seed,
-                "failed": True, "error": f"{type(exc).__name__}: {exc}",
-                "traceback": traceback.format_exc(limit=5)}
+    path = Path(task.log_path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    setup = prepare(task.job.scenario, seed=task.job.seed, mode=Mode.DRIVER_ONLY)
+    summary = run_episode(setup, log_path=path).summary
+    return {**summary, "job_id": task.job.id, "failed": False}
 
 
-def _battery_logs(jobs: list[Any], out: Path, workers: int
+def _battery_logs(jobs: list[EpisodeJob], out: Path, workers: int
                   ) -> tuple[list[LogSource], list[dict[str, object]]]:
-    from testbed.battery.pool import run_many
-
     def log_of(job_id: str) -> Path:
         return out / LOGS_DIR / job_id / LOG_NAME
 
-    todo = [(j, str(log_of(j.id))) for j in jobs if not log_of(j.id).is_file()]
+    todo = [_LogJob(j, str(log_of(j.id))) for j in jobs if not log_of(j.id).is_file()]
     failed = []
     if todo:
-        for res in run_many(todo, workers, desc="episodes", fn=_run_job):
-            if res.get("failed"):
-                failed.append({k: res[k] for k in ("job_id", "class_name", "seed", "error")})
+        executor: LocalExecutor[_LogJob] = LocalExecutor(workers, fn=_run_log_job)
+        with Progress(len(todo), 0, "episodes", episode_counts) as progress:
+            for _, res in executor.run(todo):
+                progress.update(res)
+                if res.get("failed"):
+                    failed.append({k: res[k] for k in ("job_id", "class_name", "seed",
+                                                       "error")})
     failed.sort(key=lambda r: str(r["job_id"]))
     logs = [LogSource(str(log_of(j.id)), f"{LOGS_DIR}/{j.id}/{LOG_NAME}",
                       store.file_sha256(log_of(j.id)), j.id)
@@ -220,8 +240,6 @@ def build_dataset(source: str | Path, out: str | Path, *, options: CutOptions | 
     skipped: list[str] = []
     failed: list[dict[str, object]] = []
     if src.is_file() and src.suffix in _BATTERY_SUFFIXES:
-        from testbed.battery.spec import plan
-
         _battery, jobs = plan(src)
         head_source: dict[str, Any] = {
             "kind": "battery", "battery": src.name, "battery_sha256": store.file_sha256(src),
@@ -229,7 +247,7 @@ def build_dataset(source: str | Path, out: str | Path, *, options: CutOptions | 
         head = {"schema_version": store.SCHEMA_VERSION, "options": opts, "source": head_source}
         old = _claim(out, head, overwrite)
         out.mkdir(parents=True, exist_ok=True)
-        store.write_json_atomic(out / store.PLAN, {"head": head, "logs": None}
+        write_json_atomic(out / store.PLAN, {"head": head, "logs": None}
                                 if old is None else old)
         logs, failed = _battery_logs(jobs, out, workers)
     else:
@@ -271,7 +289,7 @@ def build_dataset(source: str | Path, out: str | Path, *, options: CutOptions | 
     if old is not None and old.get("logs") == log_list:
         done = store.finished_shards(out)
     store.clear_shards(out, keep=len(done))
-    store.write_json_atomic(out / store.PLAN, plan_doc)
+    write_json_atomic(out / store.PLAN, plan_doc)
     shards = list(done)
     first = sum(s["samples"] for s in done)
     start_log, start_sample = done[-1]["end"] if done else (0, 0)
@@ -305,7 +323,7 @@ def build_dataset(source: str | Path, out: str | Path, *, options: CutOptions | 
         shards.append(store.write_shard(out, len(shards), chunk, first, (len(logs), 0)))
         first += n_pending
     manifest = _manifest(out, head, logs, shards, first, image_hw, skipped, failed)
-    store.write_json_atomic(out / store.MANIFEST, manifest)
+    write_json_atomic(out / store.MANIFEST, manifest)
     return manifest
 
 

@@ -1,6 +1,6 @@
 """The record of a shadow episode (``ParallelAutonomy.shadow``: the co-pilot's predictor,
 risk monitor and gate run every tick while the driver's control goes through unchanged),
-as a battery worker returns it and as gate tuning (``gate_tuning``) reads it back: the
+as a worker returns it and as gate tuning (``gate_tuning``) reads it back: the
 driver-only summary, the critical moment and the risk of every tick."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from testbed.datatypes import Decision, Risk
-from testbed.loop.episode import EpisodeResult
+from testbed.loop.result import EpisodeResult
 
 #: Per-tick risk fields kept from a shadow episode (columns of ``trace``).
 TRACE_FIELDS = ("time_s", "p_collision", "p_collision_hold", "min_ttc_s", "hold_ttc_s",

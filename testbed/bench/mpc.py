@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from testbed.bench.machine import machine
+from testbed.control.base import CoPilot
 from testbed.control.copilot import CoPilotConfig
 from testbed.control.corridor import Corridor
 from testbed.control.motion import UserForecast
@@ -44,7 +45,8 @@ from testbed.control.mpc import (
 )
 from testbed.control.risk import RiskMonitor
 from testbed.datatypes import AppliedControl, DriverInput, WorldState
-from testbed.loop.episode import CoPilot, run_episode
+from testbed.loop.episode import run_episode
+from testbed.loop.setup import prepare
 
 SCENARIOS = ("scenarios/library/four_way_signalised.yaml",
              "scenarios/library/four_way_unsignalised.yaml")
@@ -70,8 +72,6 @@ class _Recorder(CoPilot):
 
 def record(scenario: str, seed: int) -> tuple[list[tuple[WorldState, AppliedControl]], Corridor]:
     """The world states and driver controls of one driver-only episode."""
-    from testbed.loop.setup import prepare
-
     setup = prepare(Path(scenario), seed=seed)
     rec = _Recorder()
     run_episode(setup, rec)

@@ -20,10 +20,9 @@ from typing import Any
 import numpy as np
 
 from testbed.bench.machine import machine
+from testbed.envs.intersection import DEFAULT_SCENARIO, IntersectionEnv
 from testbed.fileio import write_atomic
 from testbed.scenario import load_scenario
-
-from .intersection import DEFAULT_SCENARIO, IntersectionEnv
 
 CONFIGS = (("sumo", False, "off"), ("sumo", True, "off"), ("highway", False, "off"),
            ("highway", True, "off"), ("sumo", False, "full"), ("highway", False, "full"))

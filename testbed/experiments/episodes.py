@@ -1,0 +1,69 @@
+"""The episodes experiments run: a scenario file with overrides, a seed and a mode.
+
+:class:`EpisodeJob` is a task of the battery's executor (key, time limit, failed row);
+:func:`scenario_with` applies an experiment's overrides to a scenario file, and
+:func:`run_summary` is the job function of experiments that need only the summary.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from testbed.battery.executor import DEFAULT_TIMEOUT_S
+from testbed.loop.episode import run_episode
+from testbed.loop.setup import prepare
+from testbed.scenario import DriverConfig, Mode, Scenario, load_scenario
+
+
+def job_key(scenario: object, seed: object, mode: object) -> str:
+    """A journal entry's key: an episode's (scenario file, seed, mode), as JSON."""
+    return json.dumps([scenario, seed, mode])
+
+
+@dataclass(frozen=True, slots=True)
+class EpisodeJob:
+    """One episode: scenario file, seed, mode and driver profile (None: the scenario's)."""
+
+    scenario: str
+    seed: int
+    mode: str | None = None
+    profile: str | None = None
+    timeout_s: float = DEFAULT_TIMEOUT_S
+
+    @property
+    def key(self) -> str:
+        return job_key(self.scenario, self.seed, self.mode)
+
+    def failed_row(self, cause: str, detail: str = "") -> dict[str, Any]:
+        return failed_row(self.scenario, self.seed, self.mode, self.profile, cause, detail)
+
+
+def failed_row(scenario: str, seed: int, mode: str | None, profile: str | None, cause: str,
+               detail: str = "") -> dict[str, Any]:
+    """The row of an experiment's episode that did not finish."""
+    return {"scenario_file": scenario, "seed": seed, "mode": mode, "driver_profile": profile,
+            "failed": True, "error": cause, "traceback": detail[-4000:]}
+
+
+def scenario_with(path: str, profile: str | None = None, cameras: bool | None = None,
+                  assistance: tuple[tuple[str, Any], ...] = ()) -> Scenario:
+    """The scenario file with an experiment's overrides: the driver profile, cameras on or
+    off, assistance settings."""
+    sc = load_scenario(Path(path))
+    if profile is not None:
+        sc = replace(sc, driver=DriverConfig(profile=profile))
+    if cameras is not None:
+        sc = replace(sc, sensors=replace(sc.sensors, cameras=cameras))
+    if assistance:
+        sc = replace(sc, assistance=replace(sc.assistance, **dict(assistance)))
+    return sc
+
+
+def run_summary(job: EpisodeJob) -> dict[str, Any]:
+    """Run one episode in this (worker) process; its summary."""
+    setup = prepare(scenario_with(job.scenario, job.profile), seed=job.seed,
+                    mode=Mode(job.mode) if job.mode is not None else None)
+    return {**run_episode(setup).summary, "scenario_file": job.scenario, "failed": False}

@@ -1,0 +1,15 @@
+"""The testbed's measures, written once: pure functions over episode summaries, battery
+rows and pair records (no I/O, nothing about how an episode is run).
+
+- :mod:`~testbed.metrics.rates`: a rate with its 95 % Wilson interval, in the one schema
+  ``{value, low, high, n, k}`` every command, file and report uses;
+- :mod:`~testbed.metrics.episode`: what one episode was (hazardous);
+- :mod:`~testbed.metrics.pairs`: the verdicts of a pair (driver-only and assisted from
+  the same seed) and the rates over many pairs (paired evaluation);
+- :mod:`~testbed.metrics.kpis`: a battery's KPIs, overall and per group;
+- :mod:`~testbed.metrics.prediction`: the predictor's errors along an episode (ADE/FDE);
+- :mod:`~testbed.metrics.calibration`: the driver calibration table.
+
+A new measure goes into the module of what it is measured over; a changed definition
+gets a new key (a key never changes meaning).
+"""
