@@ -4,9 +4,9 @@ the policy at the wheel instead of the synthetic driver.
 Each job of the battery runs as the battery runner runs it (same units, same folders and
 rows, ``episodes.parquet``, ``timing.parquet``, ``kpis.json``, ``report.html``): its
 ``driver-only`` unit is the policy alone (assistance ``off``), its ``assisted`` unit the
-policy with the co-pilot (``full``), both from the job's seed. So ``hazard_rate`` is the
-share of episodes the policy alone crashes, ``prevented_rate`` the share of those the
-co-pilot saves, and so on. The rows' ``driver_profile`` names the policy.
+policy with the co-pilot (``full``), both from the job's seed. So ``pair_collision_rate``
+is the share of episodes the policy alone crashes, ``collision_prevented_rate`` the share
+of those the co-pilot saves, and so on. The rows' ``driver_profile`` names the policy.
 
 Units run one after the other in this process (a policy is any Python callable, which
 need not survive a trip to another process); each episode's SUMO is closed before the
@@ -48,6 +48,7 @@ from testbed.battery.runner import (
 from testbed.battery.spec import plan
 from testbed.errors import InputError
 from testbed.loop.outputs import timing_record, write_outputs
+from testbed.reports.report import write_report
 from testbed.scenario import Mode
 
 from .intersection import IntersectionEnv
@@ -147,8 +148,6 @@ def run_policy_battery(battery: str | Path, policy: Policy, out: str | Path, *,
     rows, kpis = consolidate(out_dir, units, head)
     page = None
     if report:
-        from testbed.reports.report import write_report
-
         page = write_report(out_dir)
     return BatteryResult(out_dir, rows, kpis, len(units), 0, page)
 

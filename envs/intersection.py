@@ -34,6 +34,7 @@ import gymnasium as gym
 import numpy as np
 import numpy.typing as npt
 
+from testbed.battery.spec import plan
 from testbed.control.base import CoPilot
 from testbed.datatypes import DriverInput, GateAction, Outcome, WorldState
 from testbed.logs.writer import TOPIC_SUMMARY, EpisodeLogWriter
@@ -127,8 +128,6 @@ class IntersectionEnv(gym.Env[Any, npt.NDArray[np.float32]]):
         self._cameras, self._camera_size, self._duration = cameras, camera_size, duration_s
         self._warmup = None if warmup_s is None else (float(warmup_s[0]), float(warmup_s[1]))
         if battery is not None:
-            from testbed.battery.spec import plan
-
             _, jobs = plan(battery)
             self._scenarios = [self._adjust(j.scenario) for j in jobs]
             self._job_seeds: list[int] | None = [j.seed for j in jobs]

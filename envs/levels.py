@@ -12,6 +12,7 @@ import dataclasses
 import enum
 
 from testbed.control.base import CoPilot, PassThrough
+from testbed.control.fallback import to_limits
 from testbed.datatypes import (
     AppliedControl,
     Decision,
@@ -43,6 +44,7 @@ class WarnOnly(CoPilot):
     co-pilot in shadow mode, ``ParallelAutonomy.shadow``)."""
 
     def __init__(self, inner: CoPilot) -> None:
+        # lazy: casadi (the co-pilot's MPC) loads only for a level that has the co-pilot
         from testbed.control.copilot import ParallelAutonomy
 
         if not isinstance(inner, ParallelAutonomy):
@@ -62,7 +64,6 @@ class WarnOnly(CoPilot):
 
     def correct(self, world: WorldState, driver: DriverInput, control: AppliedControl
                 ) -> AppliedControl:
-        from testbed.control.fallback import to_limits
 
         inner = self.inner
         inner.correct(world, driver, control)  # shadow: decides, corrects nothing

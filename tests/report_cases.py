@@ -44,11 +44,11 @@ def _kpis(rows: list[dict[str, Any]]) -> dict[str, Any]:
     assisted = [r for r in done if r["mode"] == "assisted"]
     km = sum(r["distance_m"] for r in assisted) / 1000.0
     return {"episodes": len(done), "failed_episodes": len(rows) - len(done),
-            "hazard_rate": _rate(sum(r["hazardous"] for r in done), len(done)),
-            "prevented_rate": _rate(1, 1), "induced_rate": _rate(0, 1),
+            "pair_collision_rate": _rate(sum(r["hazardous"] for r in done), len(done)),
+            "collision_prevented_rate": _rate(1, 1), "induced_rate": _rate(0, 1),
             "intervention_rate": _rate(sum(r["interventions"] > 0 for r in assisted),
                                        len(assisted)),
-            "nuisance_rate": _rate(0, 0), "warning_rate": _rate(0, len(assisted)),
+            "nuisance_no_collision_rate": _rate(0, 0), "warning_rate": _rate(0, len(assisted)),
             "collision_rate": _rate(sum(r["collision"] for r in done), len(done)),
             "interventions_per_km": sum(r["interventions"] for r in assisted) / km,
             "mpc_p99_ms": 80.0, "made_safe_rate": _rate(0, 1),
@@ -103,7 +103,7 @@ def build(root: Path) -> Path:
         "overall": _kpis(rows),
         "by_class": {rows[0]["class_name"]: _kpis(rows[:2]),
                      "poisoned/left/attentive/clear": {"episodes": 0, "failed_episodes": 1,
-                                                       "hazard_rate": _rate(0, 0)}}}))
+                                                       "pair_collision_rate": _rate(0, 0)}}}))
     (out / "battery.json").write_text(json.dumps({
         "name": EVIL, "source": str(scen), "sha256": "0" * 64, "model": None,
         "units": [r["key"] for r in rows], "command": f"testbed battery {EVIL}.yaml --out x",

@@ -50,10 +50,10 @@ def _pairs() -> list[dict[str, Any]]:
 def test_paired_rates_follow_the_contract() -> None:
     k = kpis(_pairs())
     assert (k["episodes"], k["failed_episodes"], k["pairs"]) == (12, 1, 5)
-    assert (k["hazard_rate"]["k"], k["hazard_rate"]["n"]) == (2, 5)
-    assert (k["prevented_rate"]["k"], k["prevented_rate"]["n"]) == (1, 2)
+    assert (k["pair_collision_rate"]["k"], k["pair_collision_rate"]["n"]) == (2, 5)
+    assert (k["collision_prevented_rate"]["k"], k["collision_prevented_rate"]["n"]) == (1, 2)
     assert (k["induced_rate"]["k"], k["induced_rate"]["n"]) == (1, 3)
-    assert (k["nuisance_rate"]["k"], k["nuisance_rate"]["n"]) == (1, 3)
+    assert (k["nuisance_no_collision_rate"]["k"], k["nuisance_no_collision_rate"]["n"]) == (1, 3)
     assert (k["intervention_rate"]["k"], k["intervention_rate"]["n"]) == (2, 5)
     assert (k["warning_rate"]["k"], k["warning_rate"]["n"]) == (1, 5)
     assert (k["collision_rate"]["k"], k["collision_rate"]["n"]) == (2, 5)
@@ -109,7 +109,7 @@ def test_exact_mode_reports_any_difference(tmp_path: Path) -> None:
     mode, checks = compare(base, one_more)
     assert mode == "exact"
     assert {c.kpi for c in checks if c.regressed and c.group == "overall"} == {
-        "intervention_rate", "nuisance_rate"}
+        "intervention_rate", "nuisance_no_collision_rate"}
 
 
 def test_stat_mode_flags_a_significant_rise_only(tmp_path: Path) -> None:
@@ -121,7 +121,7 @@ def test_stat_mode_flags_a_significant_rise_only(tmp_path: Path) -> None:
     big = current_of(_battery_dir(tmp_path / "d", _many(40, 20), code="c1"))
     _, checks = compare(base, big)
     bad = {c.kpi for c in checks if c.regressed and c.group == "overall"}
-    assert bad == {"intervention_rate", "nuisance_rate"}
+    assert bad == {"intervention_rate", "nuisance_no_collision_rate"}
     fewer = current_of(_battery_dir(tmp_path / "e", _many(40, 0), code="c1"))
     _, checks = compare(base, fewer)
     # nuisance only gets worse upwards; 2/40 -> 0/40 is not significant either way

@@ -83,8 +83,9 @@ def test_battery_writes_rows_kpis_and_episode_files(tmp_path: Path,
     assert o["episodes"] == 4
     assert o["pairs"] == 2
     assert o["failed_episodes"] == 0
-    for name in ("hazard_rate", "prevented_rate", "induced_rate", "intervention_rate",
-                 "nuisance_rate", "warning_rate", "collision_rate"):
+    for name in ("pair_collision_rate", "collision_prevented_rate", "induced_rate",
+                 "intervention_rate", "nuisance_no_collision_rate", "warning_rate",
+                 "collision_rate"):
         r = o[name]
         assert set(r) >= {"value", "low", "high", "n"}
         if r["n"]:
@@ -147,8 +148,8 @@ def test_sigkill_then_resume_equals_an_uninterrupted_run(tmp_path: Path) -> None
     b = pq.read_table(fresh / "episodes.parquet")
     drop = ["rerun"]  # names the output folder, which differs
     assert a.drop(drop).equals(b.drop(drop))
-    assert json.loads((killed / "kpis.json").read_text())["overall"]["hazard_rate"] == \
-        json.loads((fresh / "kpis.json").read_text())["overall"]["hazard_rate"]
+    assert json.loads((killed / "kpis.json").read_text())["overall"]["pair_collision_rate"] == \
+        json.loads((fresh / "kpis.json").read_text())["overall"]["pair_collision_rate"]
 
 
 def test_poisoned_network_crashes_one_worker_and_the_battery_goes_on(tmp_path: Path

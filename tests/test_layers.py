@@ -3,8 +3,8 @@
 Every ``import`` of a testbed module is walked, those inside functions included: a package
 may import from its own layer's row and the rows below it, never from a row above, and
 no two packages may import each other. A lazy import (inside a function) is allowed only
-where it keeps a heavy library out of a light command, and then it says why on the line
-above it (``# lazy: ...``).
+where it keeps a heavy library out of a light command, and then it says why in a
+``# lazy: ...`` comment above it (or above the run of imports it opens).
 """
 
 from __future__ import annotations
@@ -30,12 +30,13 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("predict",),
     ("control",),
     ("metrics",),
-    ("loop",),
     ("reports",),
+    ("loop",),
     ("battery",),
     ("experiments",),
+    ("envs",),
     ("bench",),
-    ("envs", "cli"),
+    ("cli",),
 )
 RANK = {pkg: i for i, row in enumerate(LAYERS) for pkg in row}
 
@@ -43,7 +44,6 @@ RANK = {pkg: i for i, row in enumerate(LAYERS) for pkg in row}
 @dataclass(frozen=True, slots=True)
 class Import:
     """One import of a testbed module: who, what, where, and whether inside a function."""
-
     module: str
     target: str
     path: Path
@@ -76,8 +76,17 @@ def imports_of(path: Path, root: Path = ROOT) -> list[Import]:
     out: list[Import] = []
 
     def reason(lineno: int) -> str:
-        above = lines[lineno - 2].strip() if lineno >= 2 else ""
-        return above[len("# lazy:"):].strip() if above.startswith("# lazy:") else ""
+        """The ``# lazy:`` comment above the run of imports that holds line ``lineno``."""
+        i = lineno - 2
+        while i >= 0:
+            text = lines[i].strip()
+            if text.startswith("# lazy:"):
+                return text[len("# lazy:"):].strip()
+            if not (text.startswith(("from ", "import ", ")")) or text.endswith(",")
+                    or not text):
+                return ""
+            i -= 1
+        return ""
 
     def walk(node: ast.AST, lazy: bool) -> None:
         for child in ast.iter_child_nodes(node):

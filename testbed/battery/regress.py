@@ -34,19 +34,19 @@ from scipy.stats import fisher_exact
 from testbed.errors import InputError
 from testbed.fileio import write_atomic
 from testbed.metrics.kpis import RATES, TIMING_KPIS
+from testbed.scenario import LIBRARY_DIR
 
 BASELINE_VERSION = 1
 #: The direction in which each rate KPI gets worse: "up", "down" or "both".
-WORSE = {"hazard_rate": "both", "prevented_rate": "down", "induced_rate": "up",
-         "intervention_rate": "both", "nuisance_rate": "up", "warning_rate": "both",
+WORSE = {"pair_collision_rate": "both", "collision_prevented_rate": "down",
+         "induced_rate": "up", "intervention_rate": "both", "nuisance_no_collision_rate": "up",
+         "warning_rate": "both",
          "collision_rate": "up", "driver_only_collision_rate": "both", "offroad_rate": "up"}
 _FINGERPRINT = ("sha256", "units_sha256", "model_sha256", "code_sha256")
 
 
 def code_sha256() -> str:
     """Hash of the testbed package's Python sources and the network library's files."""
-    from testbed.scenario import LIBRARY_DIR
-
     pkg = Path(__file__).resolve().parent.parent
     lib = Path(LIBRARY_DIR).resolve()
     h = hashlib.sha256()
@@ -65,7 +65,6 @@ def units_sha256(units: list[str]) -> str:
 @dataclass(frozen=True, slots=True)
 class Check:
     """One KPI compared: where (overall or a class), its name, the two values, verdict."""
-
     group: str
     kpi: str
     baseline: str

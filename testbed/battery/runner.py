@@ -220,6 +220,7 @@ def make_executor(name: str, workers: int, address: str | None) -> Executor:
             raise InputError("--address", "", "only with --executor ray")
         return LocalExecutor(workers)
     if name == "ray":
+        # lazy: Ray is an optional extra, imported only for --executor ray
         from testbed.battery.ray_executor import RayExecutor
 
         return RayExecutor(workers, address=address)

@@ -46,6 +46,7 @@ from pydantic import ConfigDict, TypeAdapter
 
 from testbed.datatypes import Manoeuvre
 from testbed.errors import InputError
+from testbed.loop.setup import prepare
 from testbed.scenario import (
     Backend,
     DriverConfig,
@@ -369,7 +370,6 @@ def validate(battery: Battery, jobs: list[EpisodeJob]) -> None:
         InputError: naming the battery file and ``sweeps[i].<axis>`` (or ``.base`` when
             the base scenario itself is refused), with prepare's message.
     """
-    from testbed.loop.setup import prepare
 
     src = battery.source or "<battery>"
     checked: set[str] = set()

@@ -10,6 +10,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from testbed.battery.runner import run_battery
+from testbed.battery.spec import plan
 from testbed.bench.machine import machine, steal_s
 from testbed.fileio import write_atomic
 
@@ -61,8 +63,6 @@ def battery_figures(battery: Path | None = None, quick: bool = False) -> dict[st
     import resource
     import tempfile
 
-    from testbed.battery.runner import run_battery
-    from testbed.battery.spec import plan
 
     battery = battery or DEFAULT_BATTERY
     _, jobs = plan(battery)

@@ -23,6 +23,7 @@ from testbed.bench.machine import machine
 from testbed.envs.intersection import DEFAULT_SCENARIO, IntersectionEnv
 from testbed.fileio import write_atomic
 from testbed.scenario import load_scenario
+from testbed.sim.highway import raw_reference
 
 CONFIGS = (("sumo", False, "off"), ("sumo", True, "off"), ("highway", False, "off"),
            ("highway", True, "off"), ("sumo", False, "full"), ("highway", False, "full"))
@@ -64,7 +65,6 @@ def _raw_highway_rate(args: tuple[bool, int, int]) -> dict[str, Any]:
     # The raw reference (testbed/sim/highway.py, the package's only importer of
     # highway_env): with the configuration our world gives it, the fair reference, or
     # with the environment's own default.
-    from testbed.sim.highway import raw_reference
 
     ours, steps, seed = args
     sc = load_scenario(DEFAULT_SCENARIO) if ours else None

@@ -29,7 +29,14 @@ from typing import Any
 import numpy as np
 
 from testbed.bench.machine import steal_s
-from testbed.scenario import LIBRARY_DIR, Scenario, load_scenario
+from testbed.loop.episode import run_episode
+from testbed.loop.result import TICK_STAGES
+from testbed.loop.setup import prepare
+from testbed.scenario import LIBRARY_DIR, Mode, Scenario, load_scenario
+from testbed.sim.highway import raw_reference as highway_raw_reference
+from testbed.sim.network import BuiltNetwork
+from testbed.sim.sumo import SumoWorld
+from testbed.sim.sumo import raw_reference as sumo_raw_reference
 
 BENCH_DIR = LIBRARY_DIR.parent / "bench"
 #: (backend, about N road users) -> scenario
@@ -79,10 +86,6 @@ def _scenario(path: str, warmup_s: float | None, duration_s: float | None = None
 
 def _closed_loop(args: tuple[str, str, bool, int, float, str | None, float | None]
                  ) -> dict[str, Any]:
-    from testbed.loop.episode import run_episode
-    from testbed.loop.result import TICK_STAGES
-    from testbed.loop.setup import prepare
-    from testbed.scenario import Mode
 
     path, mode, cameras, seed, duration, model, warmup = args
     one_core()
@@ -118,17 +121,13 @@ def _closed_loop(args: tuple[str, str, bool, int, float, str | None, float | Non
 
 
 def _raw_sumo(args: tuple[str, int, int, float | None]) -> dict[str, Any]:
-    from testbed.loop.setup import prepare
-    from testbed.sim.network import BuiltNetwork
-    from testbed.sim.sumo import SumoWorld, raw_reference
-
     path, seed, ticks, warmup = args
     one_core()
     setup = prepare(_scenario(path, warmup), seed=seed)
     assert isinstance(setup.network, BuiltNetwork)  # the reference runs SUMO
     world = SumoWorld(setup.scenario, setup.network, setup.route, setup.net, seed,
                       np.random.default_rng(np.random.SeedSequence(seed).spawn(2)[0]))
-    ref = raw_reference(world, ticks)
+    ref = sumo_raw_reference(world, ticks)
     ref["tick_ms"] = ref["step_ms"] + ref["read_ms"]
     ref["real_time_factor"] = setup.scenario.step_s / (ref["tick_ms"] / 1e3)
     return ref
@@ -138,13 +137,12 @@ def _raw_highway(args: tuple[str, int, int, float | None]) -> dict[str, Any]:
     """Raw highway-env ``intersection-v2`` with our world's configuration of the scenario
     (10 Hz continuous control, its traffic), stepped with a constant action after the
     same warm-up as our world's (the middle of the scenario's range; not timed)."""
-    from testbed.sim.highway import raw_reference
 
     path, seed, ticks, warmup = args
     one_core()
     sc = _scenario(path, warmup)
-    ref = raw_reference(sc, seed, ticks, int(round(0.5 * sum(sc.traffic.warmup_s) / sc.step_s)),
-                        duration_s=3600.0)
+    warm = int(round(0.5 * sum(sc.traffic.warmup_s) / sc.step_s))
+    ref = highway_raw_reference(sc, seed, ticks, warm, duration_s=3600.0)
     tick_ms = 1e3 * float(np.mean(ref["step_s"]))
     return {"tick_ms": tick_ms, "step_ms": tick_ms, "read_ms": 0.0,
             "road_users": float(np.mean(ref["road_users"])),

@@ -13,15 +13,14 @@ import numpy as np
 from testbed.bench.loop import in_child, one_core
 from testbed.bench.machine import machine
 from testbed.bench.sensors import SENSOR_SCENARIO, _record_states
+from testbed.datatypes import DriverInput
 from testbed.fileio import write_atomic
+from testbed.predict.model import ModelSpec, TrajectoryModel, use_threads
+from testbed.scenario.sensors import CameraConfig
+from testbed.sensors.suite import SensorSuite
 
 
 def _time_predictor(args: tuple[list[Any], Any, str | None]) -> dict[str, Any]:
-    from testbed.datatypes import DriverInput
-    from testbed.predict.model import ModelSpec, TrajectoryModel, use_threads
-    from testbed.scenario.sensors import CameraConfig
-    from testbed.sensors.suite import SensorSuite
-
     states, geometry, model_path = args
     one_core()
     use_threads(1)

@@ -42,21 +42,19 @@ from typing import Any
 from testbed.bench.battery import battery_figures, battery_table
 from testbed.bench.loop import DEFAULT_MODEL, in_child, loop_figures, one_core
 from testbed.bench.machine import machine
+from testbed.bench.mpc import mpc_grid
 from testbed.bench.predictor import predictor_latency
 from testbed.fileio import write_atomic
+from testbed.predict.throughput import predictor_throughput
 
 HEADLINE = "sumo-assisted-cameras-20"
 BUDGET_MS = 100.0
 def _mpc_rows(quick: bool) -> list[dict[str, Any]]:
-    from testbed.bench.mpc import mpc_grid
-
     one_core()
     return mpc_grid(quick=quick)
 
 
 def _throughput(args: tuple[str | None, bool]) -> dict[str, Any]:
-    from testbed.predict.throughput import predictor_throughput
-
     model, quick = args
     one_core()
     return predictor_throughput(Path(model) if model else None, quick=quick)

@@ -12,7 +12,12 @@ import numpy as np
 
 from testbed.bench.loop import BENCH_DIR, in_child, one_core
 from testbed.bench.machine import machine
+from testbed.datatypes import DriverInput
 from testbed.fileio import write_atomic
+from testbed.loop.scene import recorded_states
+from testbed.scenario import Weather
+from testbed.scenario.sensors import CameraConfig
+from testbed.sensors.suite import SensorSuite
 
 SENSOR_SCENARIO = BENCH_DIR / "queues_70.yaml"
 SENSOR_PASSES = 3  # timing passes over the recorded ticks; each tick's least counts
@@ -20,18 +25,11 @@ SENSOR_PASSES = 3  # timing passes over the recorded ticks; each tick's least co
 
 def _record_states(args: tuple[str, int, int]) -> tuple[list[Any], Any]:
     """World states of ``ticks`` closed-loop ticks (driver-only) and the map."""
-    from testbed.loop.scene import recorded_states
-
     path, seed, ticks = args
     return recorded_states(Path(path), seed, ticks)
 
 
 def _time_sensors(args: tuple[list[Any], Any, str, bool]) -> dict[str, Any]:
-    from testbed.datatypes import DriverInput
-    from testbed.scenario import Weather
-    from testbed.scenario.sensors import CameraConfig
-    from testbed.sensors.suite import SensorSuite
-
     states, geometry, weather, cameras = args
     one_core()
     driver = DriverInput(0.0, 0.2, 0.0)

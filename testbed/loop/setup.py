@@ -9,24 +9,22 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import sumolib
 
 from testbed.drivers import PROFILES, DriverParams
 from testbed.errors import InputError
 from testbed.scenario import Backend, Mode, Scenario, load_scenario
-from testbed.sim.base import BACKENDS, World
-from testbed.sim.highway_map import HighwayRoad, check_scenario
-from testbed.sim.network import (
-    BuiltNetwork,
-    build_library_network,
-    library_names,
-    user_network,
-    validate_net_file,
-)
-from testbed.sim.route import EgoRoute, build_route, edge_manoeuvre, load_net
-from testbed.sim.traffic import approach_edge, background_flows
+from testbed.sim.base import World
+from testbed.sim.worlds import WorldInputs, build_world_inputs, world_class
+
+if TYPE_CHECKING:
+    import sumolib
+
+    from testbed.sim.highway_map import HighwayRoad
+    from testbed.sim.network import BuiltNetwork
+    from testbed.sim.route import EgoRoute
 
 
 @dataclass(frozen=True)
@@ -42,53 +40,27 @@ class EpisodeSetup:
     scenario: Scenario
     seed: int
     mode: Mode
-    network: BuiltNetwork | HighwayRoad
-    net: sumolib.net.Net | None
-    route: EgoRoute
+    world: WorldInputs
     driver: DriverParams
     #: predictor model file given on the command line (overrides assistance.model)
     model: Path | None = None
 
+    @property
+    def network(self) -> BuiltNetwork | HighwayRoad:
+        return self.world.network
+
+    @property
+    def net(self) -> sumolib.net.Net | None:
+        return self.world.net
+
+    @property
+    def route(self) -> EgoRoute:
+        return self.world.route
+
     def make_world(self, rng: np.random.Generator) -> World:
         """The episode's world, not started yet (``reset()`` starts it)."""
-        # Imported here, so each backend's simulator loads only when it is used.
-        if self.scenario.backend == Backend.HIGHWAY:
-            import testbed.sim.highway
-        else:
-            import testbed.sim.sumo  # noqa: F401  (registers the backend)
-
-        world_cls = BACKENDS.get(str(self.scenario.backend))
-        return world_cls(self.scenario, self.network, self.route, self.net,
-                         self.seed, rng)
-
-
-def _ego_edges(scenario: Scenario, network: BuiltNetwork, net: sumolib.net.Net
-               ) -> tuple[str, str]:
-    src = scenario.source or "<scenario>"
-    ego = scenario.ego
-    entry = approach_edge(network, ego.entry, True, src, "ego.entry")
-    if ego.exit is not None:
-        exit_edge = approach_edge(network, ego.exit, False, src, "ego.exit")
-    elif not network.approaches:
-        raise InputError(src, "ego.exit", "a user network needs an explicit exit edge")
-    else:
-        matches = [a.outgoing_edge for _, a in sorted(network.approaches.items())
-                   if net.getShortestPath(net.getEdge(entry),
-                                          net.getEdge(a.outgoing_edge))[0] is not None
-                   and edge_manoeuvre(net, entry, a.outgoing_edge) == ego.manoeuvre]
-        if not matches:
-            raise InputError(src, "ego.manoeuvre", f"no {ego.manoeuvre} from approach "
-                                                   f"{ego.entry!r} in {network.name}")
-        exit_edge = matches[0]
-    for eid, name in ((entry, "ego.entry"), (exit_edge, "ego.exit")):
-        if not net.hasEdge(eid):
-            raise InputError(src, name, f"edge {eid!r} is not in the network")
-    if ego.manoeuvre is not None:
-        got = edge_manoeuvre(net, entry, exit_edge)
-        if got != ego.manoeuvre:
-            raise InputError(src, "ego.manoeuvre", f"entry {ego.entry!r} to exit {ego.exit!r}"
-                                                   f" is a {got}, not a {ego.manoeuvre}")
-    return entry, exit_edge
+        return world_class(self.scenario.backend)(self.scenario, self.network, self.route,
+                                                  self.net, self.seed, rng)
 
 
 def prepare(scenario: Scenario | str | Path, *, seed: int | None = None,
@@ -122,46 +94,8 @@ def prepare(scenario: Scenario | str | Path, *, seed: int | None = None,
     except ValueError as exc:
         raise InputError(src, "driver.params", str(exc)) from None
     seed = scenario.seed if seed is None else seed
-    if scenario.backend == Backend.HIGHWAY:
-        return _prepare_highway(scenario, seed, mode, params, model)
-    if scenario.network.library is not None:
-        if scenario.network.library not in library_names():
-            raise InputError(src, "network.library",
-                             f"no such library network {scenario.network.library!r} (known: "
-                             f"{', '.join(library_names())})")
-        network = build_library_network(scenario.network.library, scenario.signals,
-                                        cache_dir=cache_dir)
-    else:
-        path = scenario.network_file()
-        assert path is not None
-        validate_net_file(path, src)  # names the scenario and network.file
-        network = user_network(path)
-    net = load_net(network.net_file)
-    entry, exit_edge = _ego_edges(scenario, network, net)
-    route = build_route(net, entry, exit_edge, source=src,
-                        goal_past_junction_m=scenario.ego.goal_past_junction_m)
-    if not route.crossings:
-        raise InputError(src, "ego", "the route crosses no junction")
-    if scenario.ego.depart_pos_m >= route.crossings[0].s_stop - 5.0:
-        raise InputError(src, "ego.depart_pos_m",
-                         f"must be at least 5 m before the stop line at "
-                         f"{route.crossings[0].s_stop:.1f} m")
-    background_flows(scenario, network, net)  # every flow checked before anything runs
-    return EpisodeSetup(scenario, seed, mode, network, net, route, params,
-                        None if model is None else Path(model).resolve())
-
-
-def _prepare_highway(scenario: Scenario, seed: int, mode: Mode, params: DriverParams,
-                     model: Path | None) -> EpisodeSetup:
-    """highway-env's intersection: what it cannot express is refused (check_scenario)."""
-    check_scenario(scenario)
-    from testbed.sim.highway import load_road
-    from testbed.sim.highway_map import build_route as build_highway_route
-
-    assert scenario.network.library is not None  # check_scenario refused user nets
-    road = load_road(scenario.network.library)
-    route = build_highway_route(road, scenario)
-    return EpisodeSetup(scenario, seed, mode, road, None, route, params,
+    world = build_world_inputs(scenario, cache_dir)
+    return EpisodeSetup(scenario, seed, mode, world, params,
                         None if model is None else Path(model).resolve())
 
 

@@ -351,6 +351,7 @@ class TrajectoryModel:
         online use, run by ONNX Runtime on one thread (``testbed.predict.runtime``: about
         4x faster than traced TorchScript, 10x than eager; the cost at batch 1 is per-op
         overhead, not arithmetic)."""
+        # lazy: ONNX Runtime loads only when a model is compiled for the loop
         from testbed.predict.runtime import OnnxJoint
 
         self.eval()

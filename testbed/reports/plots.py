@@ -29,8 +29,9 @@ from testbed.datatypes import EgoState, RoadUsers
 from testbed.sim.geometry import box_corners
 
 #: The rates drawn per scenario class, with their titles.
-CLASS_RATES = (("intervention_rate", "intervention rate"), ("nuisance_rate", "nuisance rate"),
-               ("prevented_rate", "prevented rate (hazardous, no collision)"))
+CLASS_RATES = (("intervention_rate", "intervention rate"),
+               ("nuisance_no_collision_rate", "nuisance rate (no driver-only collision)"),
+               ("collision_prevented_rate", "collision prevented rate"))
 
 _ACTION_COLOURS = {"intervene": "#c44e52", "warn": "#f0a30a"}
 
@@ -84,7 +85,6 @@ def rates_by_class(kpis: dict[str, Any]) -> bytes | None:
 @dataclass(frozen=True, slots=True)
 class Timeline:
     """One assisted episode's /copilot/decision series."""
-
     title: str
     time_s: npt.NDArray[np.float64]
     p_collision: npt.NDArray[np.float64]

@@ -76,9 +76,9 @@ _SENSOR_TOPICS = ("/sensors/can", "/sensors/imu", "/sensors/gnss",
                   "/sensors/past_trajectory", "/sensors/faults")
 
 #: KPI columns in this order first; any other key of kpis.json follows, rendered generically.
-_KPI_ORDER = ("episodes", "failed_episodes", "hazard_rate", "prevented_rate", "induced_rate",
-              "intervention_rate", "nuisance_rate", "warning_rate", "collision_rate",
-              "interventions_per_km", "mpc_p99_ms")
+_KPI_ORDER = ("episodes", "failed_episodes", "pair_collision_rate", "collision_prevented_rate",
+              "induced_rate", "intervention_rate", "nuisance_no_collision_rate", "warning_rate",
+              "collision_rate", "interventions_per_km", "mpc_p99_ms")
 
 
 def esc(value: object) -> str:

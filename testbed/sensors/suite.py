@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from typing import TYPE_CHECKING, Generic, TypeVar
+from typing import Generic, TypeVar
 
 import numpy as np
 
@@ -45,11 +45,9 @@ from testbed.sensors.can import CanBus
 from testbed.sensors.faults import FaultEffects, FaultSchedule, bias_imu, drop_can, jump_gnss
 from testbed.sensors.gnss import GnssReceiver
 from testbed.sensors.imu import Imu
+from testbed.sensors.rig import CameraRig
 from testbed.sim.dynamics import VehicleParams
 from testbed.sim.mapgeometry import MapGeometry
-
-if TYPE_CHECKING:
-    from testbed.sensors.rig import CameraRig
 
 T = TypeVar("T")
 
@@ -146,8 +144,6 @@ class SensorSuite:
         #: wall-clock seconds of the last tick's camera capture (benchmarks; 0 without)
         self.last_camera_s = 0.0
         if self.camera_config is not None and self.geometry is not None:
-            from testbed.sensors.rig import CameraRig
-
             self._rig = CameraRig(self.geometry, self.camera_config, self.weather, camera_rng,
                                   self.step_s)
         self._can = CanBus(self.can_config, self.vehicle.steering_ratio, can_rng)

@@ -1,0 +1,5 @@
+"""``python -m testbed.cli``."""
+
+from testbed.cli import main
+
+raise SystemExit(main())

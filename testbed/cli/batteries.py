@@ -1,0 +1,138 @@
+"""Batteries: ``testbed battery``, ``regress``, ``report`` and ``policy``.
+
+Each command imports what it runs when it runs: ``testbed --help`` and a bad argument
+answer without loading the simulators, torch or CasADi.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from testbed.errors import InputError
+
+
+def _cmd_battery(args: argparse.Namespace) -> int:
+    # lazy: the command's libraries load only when it runs (`testbed --help` stays light)
+    from testbed.battery.runner import print_summary, run_battery
+
+    if not Path(args.battery).is_file():
+        raise InputError(args.battery, "", "battery file not found")
+    result = run_battery(args.battery, args.out, workers=args.workers,
+                         executor=args.executor, address=args.address, resume=args.resume,
+                         model=args.model, only=tuple(args.only or ()),
+                         report=not args.no_report)
+    print_summary(result)
+    return 0
+
+
+def _cmd_regress(args: argparse.Namespace) -> int:
+    # lazy: the command's libraries load only when it runs (`testbed --help` stays light)
+    from testbed.battery.regress import (
+        compare,
+        current_of,
+        load_baseline,
+        table,
+        write_baseline,
+    )
+
+    out, baseline = Path(args.dir), Path(args.baseline)
+    if not out.is_dir():
+        raise InputError(args.dir, "", "battery folder not found")
+    if args.update:
+        write_baseline(out, baseline)
+        print(f"baseline written: {baseline}")
+        return 0
+    mode, checks = compare(load_baseline(baseline), current_of(out), mode=args.mode,
+                           alpha=args.alpha)
+    bad = [c for c in checks if c.regressed]
+    print(table(checks, only_regressed=not args.verbose and bool(bad)) if bad or args.verbose
+          else f"{len(checks)} checks ({mode} mode): no regression against {baseline}")
+    if bad:
+        print(f"\n{len(bad)} of {len(checks)} checks regressed ({mode} mode) against "
+              f"{baseline}")
+        return 1
+    return 0
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    # lazy: the command's libraries load only when it runs (`testbed --help` stays light)
+    from testbed.reports.report import write_report
+
+    page = write_report(Path(args.dir))
+    print(f"report: {page}")
+    if args.screenshot:
+        # lazy: the command's libraries load only when it runs (`testbed --help` stays light)
+        from testbed.reports.report import screenshot
+
+        print(f"screenshot: {screenshot(page, Path(args.screenshot))}")
+    return 0
+
+
+def _cmd_policy(args: argparse.Namespace) -> int:
+    import shlex
+
+    # lazy: the command's libraries load only when it runs (`testbed --help` stays light)
+    from testbed.battery.runner import print_summary
+    from testbed.envs.battery import load_policy, run_policy_battery
+
+    policy = load_policy(args.policy)
+    print_summary(run_policy_battery(
+        Path(args.battery), policy, Path(args.out), label=args.label or args.policy,
+        observation=args.observation, model=Path(args.model) if args.model else None,
+        rerun=shlex.join(["testbed", *sys.argv[1:]])))
+    return 0
+
+
+def add_parsers(sub: argparse._SubParsersAction) -> None:
+    """This group's subcommands."""
+    bat = sub.add_parser("battery", help="run a scenario battery (paired by default): "
+                                         "episodes.parquet, kpis.json, report.html")
+    bat.add_argument("battery", help="battery YAML file")
+    bat.add_argument("--out", required=True, help="output directory")
+    bat.add_argument("--workers", type=int, default=1, help="episodes run at once")
+    bat.add_argument("--executor", choices=("local", "ray"), default="local",
+                     help="local processes (default) or a Ray cluster")
+    bat.add_argument("--address", default=None,
+                     help="Ray cluster address (--executor ray; default: a local "
+                          "instance on loopback)")
+    bat.add_argument("--resume", action="store_true",
+                     help="continue a battery that was interrupted in --out")
+    bat.add_argument("--model", default=None,
+                     help="predictor model of the assisted episodes (default: the "
+                          "battery's model key)")
+    bat.add_argument("--only", nargs="+", default=None, metavar="KEY",
+                     help="run only these units (JOBID-MODE, as in episodes.parquet)")
+    bat.add_argument("--no-report", action="store_true", help="skip report.html")
+    bat.set_defaults(func=_cmd_battery)
+    reg = sub.add_parser("regress", help="compare a battery's KPIs with a baseline; exit "
+                                         "1 on a regression")
+    reg.add_argument("dir", help="battery output folder (testbed battery --out)")
+    reg.add_argument("--baseline", required=True, help="baseline JSON file")
+    reg.add_argument("--update", action="store_true",
+                     help="rewrite the baseline from DIR instead of comparing")
+    reg.add_argument("--mode", choices=("auto", "exact", "stat"), default="auto",
+                     help="exact: counts must be equal (same code, model, battery and "
+                          "seeds); stat: Fisher exact tests; auto (default): exact when "
+                          "the fingerprint is unchanged")
+    reg.add_argument("--alpha", type=float, default=0.05, help="test level (stat mode)")
+    reg.add_argument("--verbose", action="store_true", help="print every check")
+    reg.set_defaults(func=_cmd_regress)
+    rep = sub.add_parser("report", help="(re)write a battery's self-contained HTML report "
+                                        "DIR/report.html")
+    rep.add_argument("dir", help="battery output folder (testbed battery ... --out DIR)")
+    rep.add_argument("--screenshot", default=None, metavar="PNG",
+                     help="also save a full-page screenshot taken in headless Chromium")
+    rep.set_defaults(func=_cmd_report)
+    pol = sub.add_parser("policy", help="a driving policy through a battery (same files "
+                                        "and KPIs as testbed battery)")
+    pol.add_argument("battery", help="battery YAML file")
+    pol.add_argument("--policy", required=True,
+                     help="module:callable (obs -> action), module:factory() or an SB3 "
+                          "PPO .zip")
+    pol.add_argument("--out", required=True, help="output directory (new or empty)")
+    pol.add_argument("--observation", choices=["flat", "dict"], default="flat")
+    pol.add_argument("--label", default=None, help="the policy's name in the results")
+    pol.add_argument("--model", default=None, help="predictor file of the co-pilot")
+    pol.set_defaults(func=_cmd_policy)

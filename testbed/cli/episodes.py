@@ -1,0 +1,109 @@
+"""One episode: ``testbed run`` (either mode, or both paired) and ``testbed renders``.
+
+Each command imports what it runs when it runs: ``testbed --help`` and a bad argument
+answer without loading the simulators, torch or CasADi.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from testbed.errors import InputError
+from testbed.scenario import Backend, Mode
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    # lazy: the command's libraries load only when it runs (`testbed --help` stays light)
+    from testbed.loop.assist import model_path, say_untuned_gate
+    from testbed.loop.episode import run_episode
+    from testbed.loop.outputs import write_outputs
+    from testbed.loop.setup import prepare
+
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise InputError("--out", "", f"{out} exists and is not a directory")
+    if args.paired and args.mode:
+        raise InputError("--paired", "", "runs both modes; it cannot be combined with "
+                                         f"--mode {args.mode}")
+    if args.model and not (args.paired or args.mode == Mode.ASSISTED.value):
+        raise InputError("--model", "", "the predictor model needs --mode assisted or "
+                                        "--paired")
+    model = Path(args.model) if args.model else None
+    common = {"seed": args.seed, "backend": Backend(args.backend) if args.backend else None}
+    if args.paired:
+        # lazy: the command's libraries load only when it runs (`testbed --help` stays light)
+        from testbed.loop.paired import run_paired
+
+        # Both prepared (every input checked) before anything runs or is written.
+        d_setup = prepare(Path(args.scenario), mode=Mode.DRIVER_ONLY, **common)
+        a_setup = prepare(Path(args.scenario), mode=Mode.ASSISTED, model=model, **common)
+        say_untuned_gate(model_path(a_setup))
+        out.mkdir(parents=True, exist_ok=True)
+        rec = run_paired(d_setup, a_setup, out)
+        for side in ("driver_only", "assisted"):
+            r = rec[side]
+            print(f"{side.replace('_', '-')}: {r['outcome']}"
+                  + (f" with {r['collision_with']}" if r["collision_with"] else "")
+                  + f", min TTC {r['min_ttc_s']} s")
+        print(f"prevented {rec['prevented']}, induced {rec['induced']}, "
+              f"{rec['interventions']} interventions ({rec['intervention_s']} s), "
+              f"lead time {rec['lead_time_s']} s")
+        print(f"results in {out}/ (driver-only/, assisted/, paired.json)")
+        return 0
+    setup = prepare(Path(args.scenario), mode=Mode(args.mode) if args.mode else None,
+                    model=model, **common)
+    if setup.mode is Mode.ASSISTED:
+        say_untuned_gate(model_path(setup))
+    out.mkdir(parents=True, exist_ok=True)
+    # The log is written while the episode runs: .episode.mcap.partial until it finished.
+    result = run_episode(setup, log_path=out / "episode.mcap")
+    write_outputs(setup, result, out)
+    s = result.summary
+    print(f"{s['scenario']} seed {s['seed']} ({s['driver_profile']}, {s['manoeuvre']}, "
+          f"{s['mode']}): {s['outcome']}"
+          + (f" with {s['collision_with']}" if s["collision_with"] else "")
+          + f", min TTC {s['min_ttc_s']} s, {s['duration_s']} s, {s['distance_m']} m")
+    if "interventions" in s:
+        print(f"co-pilot ({s['predictor']}): {s['interventions']} interventions "
+              f"({s['intervention_s']} s), {s['warnings']} warnings")
+    print(f"results in {out}/ (summary.json, timing.json, episode.mcap, trace.csv, "
+          "trajectory.png)")
+    return 0
+
+
+def _cmd_renders(args: argparse.Namespace) -> int:
+    # lazy: the command's libraries load only when it runs (`testbed --help` stays light)
+    from testbed.loop.scene import SCENARIO_DIR, scene
+    from testbed.reports.contact_sheet import make_contact_sheets
+
+    # Each library intersection 30 s after the ego entered, or 12 m before its stop line.
+    scenes = [(p.stem, *scene(p, args.seed, 30.0, 12.0))
+              for p in sorted(SCENARIO_DIR.glob("*.yaml"))]
+    for p in make_contact_sheets(Path(args.out), scenes, seed=args.seed):
+        print(p)
+    return 0
+
+
+def add_parsers(sub: argparse._SubParsersAction) -> None:
+    """This group's subcommands."""
+    run = sub.add_parser("run", help="run one episode")
+    run.add_argument("scenario", help="scenario YAML file")
+    run.add_argument("--seed", type=int, default=None, help="episode seed (default: the "
+                                                             "scenario's)")
+    run.add_argument("--mode", choices=[m.value for m in Mode], default=None,
+                     help="default: the scenario's assistance.mode")
+    run.add_argument("--backend", choices=[b.value for b in Backend], default=None)
+    run.add_argument("--out", required=True, help="output directory")
+    run.add_argument("--paired", action="store_true",
+                     help="run driver-only and assisted from the same seed into "
+                          "DIR/driver-only/, DIR/assisted/ and DIR/paired.json")
+    run.add_argument("--model", default=None,
+                     help="trained predictor file for the co-pilot (default: the "
+                          "scenario's assistance.model, else the odometry stand-in)")
+    run.set_defaults(func=_cmd_run)
+    renders = sub.add_parser("renders", help="camera contact sheets of every library "
+                                             "intersection and weather")
+    renders.add_argument("--out", required=True, help="output directory")
+    renders.add_argument("--seed", type=int, default=0)
+    renders.set_defaults(func=_cmd_renders)

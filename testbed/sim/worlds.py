@@ -1,0 +1,135 @@
+"""Each backend's world built from a scenario: its network, the ego's route and the
+world class (chosen by name through :data:`testbed.sim.base.BACKENDS`).
+
+:func:`build_world_inputs` validates and builds what a backend needs before anything
+runs (SUMO: the library or user network, sumolib's parsed net, the ego's entry and exit
+edges, the route and every background flow; highway-env: its road read into our map
+frame and the route on it), raising InputError naming the field on bad input.
+:func:`world_class` loads the backend's module only when it is used, so libsumo and
+highway-env never load together.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import sumolib
+
+from testbed.errors import InputError
+from testbed.scenario import Backend, Scenario
+from testbed.sim.base import BACKENDS, World
+from testbed.sim.highway_map import HighwayRoad, check_scenario
+from testbed.sim.highway_map import build_route as build_highway_route
+from testbed.sim.network import (
+    BuiltNetwork,
+    build_library_network,
+    library_names,
+    user_network,
+    validate_net_file,
+)
+from testbed.sim.route import EgoRoute, build_route, edge_manoeuvre, load_net
+from testbed.sim.traffic import approach_edge, background_flows
+
+#: The module that registers each backend's world class in BACKENDS when imported.
+BACKEND_MODULES = {Backend.SUMO: "testbed.sim.sumo", Backend.HIGHWAY: "testbed.sim.highway"}
+
+
+@dataclass(frozen=True)
+class WorldInputs:
+    """What a backend's world is built from.
+
+    Attributes:
+        network: SUMO's built network, or highway-env's road in our map frame; either way
+            ``network.name`` is the intersection's library name.
+        net: the sumolib network (SUMO only; None for highway-env).
+        route: the ego's route.
+    """
+
+    network: BuiltNetwork | HighwayRoad
+    net: sumolib.net.Net | None
+    route: EgoRoute
+
+
+def world_class(backend: Backend) -> type[World]:
+    """The world class of ``backend``, its module imported now (registering it)."""
+    importlib.import_module(BACKEND_MODULES[backend])
+    return BACKENDS.get(str(backend))
+
+
+def build_world_inputs(scenario: Scenario, cache_dir: Path | None = None) -> WorldInputs:
+    """Validate and build the scenario's network and ego route on its backend."""
+    if scenario.backend == Backend.HIGHWAY:
+        return _highway_inputs(scenario)
+    return _sumo_inputs(scenario, cache_dir)
+
+
+def _sumo_inputs(scenario: Scenario, cache_dir: Path | None) -> WorldInputs:
+    src = scenario.source or "<scenario>"
+    if scenario.network.library is not None:
+        if scenario.network.library not in library_names():
+            raise InputError(src, "network.library",
+                             f"no such library network {scenario.network.library!r} (known: "
+                             f"{', '.join(library_names())})")
+        network = build_library_network(scenario.network.library, scenario.signals,
+                                        cache_dir=cache_dir)
+    else:
+        path = scenario.network_file()
+        assert path is not None
+        validate_net_file(path, src)  # names the scenario and network.file
+        network = user_network(path)
+    net = load_net(network.net_file)
+    entry, exit_edge = ego_edges(scenario, network, net)
+    route = build_route(net, entry, exit_edge, source=src,
+                        goal_past_junction_m=scenario.ego.goal_past_junction_m)
+    if not route.crossings:
+        raise InputError(src, "ego", "the route crosses no junction")
+    if scenario.ego.depart_pos_m >= route.crossings[0].s_stop - 5.0:
+        raise InputError(src, "ego.depart_pos_m",
+                         f"must be at least 5 m before the stop line at "
+                         f"{route.crossings[0].s_stop:.1f} m")
+    background_flows(scenario, network, net)  # every flow checked before anything runs
+    return WorldInputs(network, net, route)
+
+
+def _highway_inputs(scenario: Scenario) -> WorldInputs:
+    """highway-env's intersection: what it cannot express is refused (check_scenario)."""
+    check_scenario(scenario)
+    # lazy: highway-env (and gymnasium) load only for the highway backend
+    from testbed.sim.highway import load_road
+
+    assert scenario.network.library is not None  # check_scenario refused user nets
+    road = load_road(scenario.network.library)
+    return WorldInputs(road, None, build_highway_route(road, scenario))
+
+
+def ego_edges(scenario: Scenario, network: BuiltNetwork, net: sumolib.net.Net
+              ) -> tuple[str, str]:
+    """The ego's entry and exit edges in a SUMO network: as the scenario names them, or
+    the exit of its manoeuvre from the entry approach."""
+    src = scenario.source or "<scenario>"
+    ego = scenario.ego
+    entry = approach_edge(network, ego.entry, True, src, "ego.entry")
+    if ego.exit is not None:
+        exit_edge = approach_edge(network, ego.exit, False, src, "ego.exit")
+    elif not network.approaches:
+        raise InputError(src, "ego.exit", "a user network needs an explicit exit edge")
+    else:
+        matches = [a.outgoing_edge for _, a in sorted(network.approaches.items())
+                   if net.getShortestPath(net.getEdge(entry),
+                                          net.getEdge(a.outgoing_edge))[0] is not None
+                   and edge_manoeuvre(net, entry, a.outgoing_edge) == ego.manoeuvre]
+        if not matches:
+            raise InputError(src, "ego.manoeuvre", f"no {ego.manoeuvre} from approach "
+                                                   f"{ego.entry!r} in {network.name}")
+        exit_edge = matches[0]
+    for eid, name in ((entry, "ego.entry"), (exit_edge, "ego.exit")):
+        if not net.hasEdge(eid):
+            raise InputError(src, name, f"edge {eid!r} is not in the network")
+    if ego.manoeuvre is not None:
+        got = edge_manoeuvre(net, entry, exit_edge)
+        if got != ego.manoeuvre:
+            raise InputError(src, "ego.manoeuvre", f"entry {ego.entry!r} to exit {ego.exit!r}"
+                                                   f" is a {got}, not a {ego.manoeuvre}")
+    return entry, exit_edge
