@@ -39,9 +39,6 @@ from typing import Any, Generic, Protocol, TypeVar
 from testbed.battery.preload import preload_for_workers
 from testbed.battery.spec import EpisodeJob
 from testbed.errors import report_crashes_to
-from testbed.loop.episode import run_episode
-from testbed.loop.outputs import timing_record, write_outputs
-from testbed.loop.setup import prepare
 from testbed.scenario import Backend, Mode
 
 #: Default wall-clock limit of one episode, seconds (a 120 s episode takes about 15 s).
@@ -154,6 +151,12 @@ def summary_row(unit: Unit, summary: dict[str, Any], timing: dict[str, Any],
 def run_unit(unit: Unit) -> dict[str, Any]:
     """Run one unit in this process, write its files, return its row (an executor turns
     what it raises into the unit's failed row)."""
+    # lazy: a Ray worker imports this module to unpickle its task; with the episode's
+    # libraries loaded then, its fatal-signal report goes missing (tests/test_battery_ray.py)
+    from testbed.loop.episode import run_episode
+    from testbed.loop.outputs import timing_record, write_outputs
+    from testbed.loop.setup import prepare
+
     t0 = time.perf_counter()
     model = Path(unit.model) if unit.model and unit.mode is Mode.ASSISTED else None
     setup = prepare(unit.job.scenario, seed=unit.job.seed, mode=unit.mode, model=model)
