@@ -112,7 +112,7 @@ def test_a_model_other_than_the_tuned_one_is_told_its_gate_was_not_tuned(
     assert "tune-gate" in note
     # the commands that take a model say so on stderr, before anything runs (not
     # tune-gate, which is what tunes one)
-    from testbed.cli import _model_file
+    from testbed.cli.common import _model_file
 
     assert _model_file(str(other)) == str(other.resolve())
     assert "retrained.pt is not the model the co-pilot's gate was tuned for" in \

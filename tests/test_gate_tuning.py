@@ -16,6 +16,7 @@ from testbed.cli import main
 from testbed.control.gate import DEFAULT_GATE, Gate, GateConfig
 from testbed.datatypes import GateAction, Risk
 from testbed.experiments.paired import SHADOW, PairedJob, run_job
+from testbed.metrics.rates import rate
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -95,7 +96,7 @@ def test_pick_keeps_every_collision_the_default_covers() -> None:
 def test_pick_checked_meets_both_targets_with_the_most_collisions_prevented() -> None:
     def row(changes: dict[str, object], nuisance: int, prevented: int, failed: int = 0
             ) -> dict[str, object]:
-        return {"changes": changes, "nuisance": nuisance, "nuisance_rate": nuisance / 50,
+        return {"changes": changes, "nuisance": nuisance, "nuisance_rate": rate(nuisance, 50),
                 "prevented": prevented, "checked_collisions": 10, "check_failed": failed}
 
     checked = [row({}, 10, 9),  # 20 % nuisance: misses its target

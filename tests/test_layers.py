@@ -76,13 +76,14 @@ def imports_of(path: Path, root: Path = ROOT) -> list[Import]:
     out: list[Import] = []
 
     def reason(lineno: int) -> str:
-        """The ``# lazy:`` comment above the run of imports that holds line ``lineno``."""
+        """The ``# lazy:`` comment (its first line) above the run of imports that holds
+        line ``lineno``."""
         i = lineno - 2
         while i >= 0:
             text = lines[i].strip()
             if text.startswith("# lazy:"):
                 return text[len("# lazy:"):].strip()
-            if not (text.startswith(("from ", "import ", ")")) or text.endswith(",")
+            if not (text.startswith(("from ", "import ", ")", "#")) or text.endswith(",")
                     or not text):
                 return ""
             i -= 1

@@ -260,7 +260,9 @@ class LocalExecutor(Generic[T]):
                     while pending and len(running) < self.workers:
                         unit = pending.pop()
                         r_conn, w_conn = self._ctx.Pipe(duplex=False)
-                        err = os.path.join(tmp, f"{unit.key}.stderr")
+                        # by start order: a task's key may hold any character (an
+                        # experiment's is JSON with the scenario's path)
+                        err = os.path.join(tmp, f"{len(units) - len(pending)}.stderr")
                         proc = self._ctx.Process(target=_child, args=(unit, w_conn, err, self.fn),
                                                  name=f"testbed-{unit.key}", daemon=True)
                         proc.start()
