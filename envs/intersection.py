@@ -41,6 +41,7 @@ from testbed.logs.writer import TOPIC_SUMMARY, EpisodeLogWriter
 from testbed.loop.result import EpisodeResult
 from testbed.loop.setup import EpisodeSetup, prepare
 from testbed.loop.stepper import Stepper, Tick
+from testbed.reports.topdown import ENV_STYLE, TopDown
 from testbed.scenario import LIBRARY_DIR, Backend, Scenario, load_scenario
 from testbed.sim.dynamics import DEFAULT_VEHICLE, pedals_for
 
@@ -52,7 +53,6 @@ from .observation import (
     flatten,
     observe,
 )
-from .render import TopDown
 from .reward import RewardWeights, reward_terms
 
 #: The scenario of an environment made without one.
@@ -246,11 +246,14 @@ class IntersectionEnv(gym.Env[Any, npt.NDArray[np.float32]]):
     def render(self) -> npt.NDArray[np.uint8] | None:
         if self.render_mode is None or self._stepper is None:
             return None
+        assert self._setup is not None
+        route = self._setup.route
         view = self._views.get(self._job)
         if view is None:
-            assert self._setup is not None
-            view = self._views[self._job] = TopDown(self._setup.route)
-        return view.render(self._stepper.state, self._crashed)
+            view = self._views[self._job] = TopDown(
+                ENV_STYLE, road=route.drivable.context)  # type: ignore[attr-defined]
+        state = self._stepper.state
+        return view.render(state.ego, state.others, route.path.points, collided=self._crashed)
 
     def close(self) -> None:
         self._close_episode()

@@ -364,13 +364,13 @@ def validate(battery: Battery, jobs: list[EpisodeJob]) -> None:
     """Check every job's scenario with ``prepare`` (driver-only), before anything runs.
 
     The seed does not change what prepare checks, so each distinct scenario is checked
-    once. Assisted runs are not checked here: that mode is not available yet.
+    once. The assisted side's own input (the model file) is checked by the battery
+    runner before anything runs.
 
     Raises:
         InputError: naming the battery file and ``sweeps[i].<axis>`` (or ``.base`` when
             the base scenario itself is refused), with prepare's message.
     """
-
     src = battery.source or "<battery>"
     checked: set[str] = set()
     for job in jobs:

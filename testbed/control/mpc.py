@@ -79,16 +79,8 @@ class SolverConfig:
 
 
 IPOPT_WARM = SolverConfig("ipopt")
-IPOPT_COLD = SolverConfig("ipopt", warm_start=False)
 FATROP_WARM = SolverConfig("fatrop")
-SQP_OSQP = SolverConfig("sqpmethod", "osqp", max_iter=10)
-SQP_QRQP = SolverConfig("sqpmethod", "qrqp", max_iter=10)
-SQP_HPIPM = SolverConfig("sqpmethod", "hpipm", max_iter=10)
-SQP_DAQP = SolverConfig("sqpmethod", "daqp", max_iter=10)
 QP_OSQP = SolverConfig("qp", "osqp", max_iter=3)
-QP_DAQP = SolverConfig("qp", "daqp", max_iter=3)
-QP_HPIPM = SolverConfig("qp", "hpipm", max_iter=3)
-QP_PROXQP = SolverConfig("qp", "proxqp", max_iter=3)
 QP_PIQP = SolverConfig("qp", "piqp", max_iter=3)
 #: one QP per tick, no re-linearisation within the tick (plain real-time iteration)
 QP_PIQP_RTI = SolverConfig("qp", "piqp", max_iter=1)

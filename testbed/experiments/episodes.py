@@ -23,8 +23,29 @@ def job_key(scenario: object, seed: object, mode: object) -> str:
     return json.dumps([scenario, seed, mode])
 
 
+class EpisodeTask:
+    """What makes an experiment's job a task of the executor: its key
+    (:func:`job_key`) and its failed row, from its scenario, seed, mode and profile."""
+
+    __slots__ = ()
+    scenario: str
+    seed: int
+    mode: str | None
+    profile: str | None
+
+    @property
+    def key(self) -> str:
+        return job_key(self.scenario, self.seed, self.mode)
+
+    def failed_row(self, cause: str, detail: str = "") -> dict[str, Any]:
+        """The row of the episode when it did not finish."""
+        return {"scenario_file": self.scenario, "seed": self.seed, "mode": self.mode,
+                "driver_profile": self.profile, "failed": True, "error": cause,
+                "traceback": detail[-4000:]}
+
+
 @dataclass(frozen=True, slots=True)
-class EpisodeJob:
+class EpisodeJob(EpisodeTask):
     """One episode: scenario file, seed, mode and driver profile (None: the scenario's)."""
 
     scenario: str
@@ -32,20 +53,6 @@ class EpisodeJob:
     mode: str | None = None
     profile: str | None = None
     timeout_s: float = DEFAULT_TIMEOUT_S
-
-    @property
-    def key(self) -> str:
-        return job_key(self.scenario, self.seed, self.mode)
-
-    def failed_row(self, cause: str, detail: str = "") -> dict[str, Any]:
-        return failed_row(self.scenario, self.seed, self.mode, self.profile, cause, detail)
-
-
-def failed_row(scenario: str, seed: int, mode: str | None, profile: str | None, cause: str,
-               detail: str = "") -> dict[str, Any]:
-    """The row of an experiment's episode that did not finish."""
-    return {"scenario_file": scenario, "seed": seed, "mode": mode, "driver_profile": profile,
-            "failed": True, "error": cause, "traceback": detail[-4000:]}
 
 
 def scenario_with(path: str, profile: str | None = None, cameras: bool | None = None,

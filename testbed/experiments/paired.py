@@ -26,7 +26,7 @@ import numpy as np
 
 from testbed.battery.executor import DEFAULT_TIMEOUT_S
 from testbed.control.copilot import ParallelAutonomy
-from testbed.experiments.episodes import failed_row, job_key, scenario_with
+from testbed.experiments.episodes import EpisodeTask, scenario_with
 from testbed.experiments.journal import run_journalled
 from testbed.experiments.shadow import shadow_record
 from testbed.fileio import write_atomic
@@ -43,7 +43,7 @@ SHADOW = "shadow"
 
 
 @dataclass(frozen=True, slots=True)
-class PairedJob:
+class PairedJob(EpisodeTask):
     """One side of a pair: scenario file, seed, driver profile, mode (``driver-only``,
     ``assisted`` or ``shadow``) and overrides."""
 
@@ -54,13 +54,6 @@ class PairedJob:
     cameras: bool = False
     assistance: tuple[tuple[str, Any], ...] = ()
     timeout_s: float = DEFAULT_TIMEOUT_S
-
-    @property
-    def key(self) -> str:
-        return job_key(self.scenario, self.seed, self.mode)
-
-    def failed_row(self, cause: str, detail: str = "") -> dict[str, Any]:
-        return failed_row(self.scenario, self.seed, self.mode, self.profile, cause, detail)
 
 
 def run_job(job: PairedJob) -> dict[str, Any]:

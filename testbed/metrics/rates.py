@@ -12,17 +12,7 @@ True
 from __future__ import annotations
 
 import math
-from typing import Any, TypedDict
-
-
-class Rate(TypedDict):
-    """A rate as it is written to JSON (see the module doc)."""
-
-    value: float | None
-    low: float | None
-    high: float | None
-    n: int
-    k: int
+from typing import Any
 
 
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:

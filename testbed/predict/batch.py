@@ -12,7 +12,6 @@ import torch
 from torch import nn
 
 CAMERAS = ("front", "left", "right")
-IMAGE_SHAPE = (3, 96, 128)  # default [C, H, W] of one camera
 
 
 class PredictorInputs(NamedTuple):

@@ -228,7 +228,6 @@ class TrajectoryModel:
         self.predictor = VariationalPredictor(net, self.spec.components, self.spec.future_dim)
         self.estimator = ConfidenceEstimator(self.spec.network, experts=len(EXPERTS))
         self.meta: dict[str, Any] = dict(meta or {})
-        self._horizons = torch.as_tensor(self.spec.horizons_s)
         self._horizons_np = finite_1d(self.spec.horizons_s, "horizons_s")
         self._online: Any = None
         self._past_solver: tuple[bytes, FloatArray] | None = None

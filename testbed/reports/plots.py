@@ -18,7 +18,6 @@ import matplotlib
 
 matplotlib.use("Agg")
 
-import cv2
 import matplotlib.pyplot as plt
 import numpy as np
 import numpy.typing as npt
@@ -235,94 +234,3 @@ def prediction_panels(panels: Sequence[PredictionPanel], title: str) -> bytes | 
     fig.suptitle(mpl_text(title), fontsize=9)
     fig.tight_layout()
     return _png(fig)
-
-
-# -- replay: top-down frames (OpenCV) -------------------------------------------------------
-
-#: Top-down frame size (pixels) and scale (metres per pixel): an 88 m square around the ego.
-TOP_PX = 220
-TOP_M_PER_PX = 0.4
-
-
-def _to_px(xy: npt.NDArray[np.float64], centre: tuple[float, float]) -> npt.NDArray[np.float64]:
-    """Map-frame metres to pixel coordinates of a frame centred at ``centre``, north up."""
-    u = (xy[..., 0] - centre[0]) / TOP_M_PER_PX + TOP_PX / 2
-    v = TOP_PX / 2 - (xy[..., 1] - centre[1]) / TOP_M_PER_PX
-    return np.stack([u, v], axis=-1)
-
-
-def _poly(xy: npt.ArrayLike, centre: tuple[float, float]) -> npt.NDArray[np.int32]:
-    """Points for OpenCV's drawing functions with 2 fractional bits (``shift=2``)."""
-    return np.round(_to_px(np.asarray(xy, dtype=np.float64), centre) * 4).astype(np.int32)
-
-
-class TopDown:
-    """Top-down replay frames of one episode around the ego (north up).
-
-    Every road user's track of the episode is a lane-wide light grey band (the roads
-    driven), drawn once onto a canvas of the whole episode; each frame crops it around
-    the ego and adds the ego's path so far (blue), the other road users (grey boxes) and
-    the ego (orange; red once it collided).
-    """
-
-    def __init__(self, tracks: Sequence[npt.NDArray[np.float64]]) -> None:
-        pts = [t for t in tracks if len(t)]
-        allp = np.vstack(pts) if pts else np.zeros((1, 2))
-        margin = TOP_PX * TOP_M_PER_PX
-        self._lo = allp.min(axis=0) - margin  # map metres at the canvas' lower-left
-        hi = allp.max(axis=0) + margin
-        size = np.ceil((hi - self._lo) / TOP_M_PER_PX).astype(int) + 1
-        self._canvas = np.full((int(size[1]), int(size[0]), 3), 250, np.uint8)
-        # the canvas is a frame "centred" at the point whose pixel (0, 0) is its corner
-        self._centre = (float(self._lo[0]) + TOP_PX / 2 * TOP_M_PER_PX,
-                        float(self._lo[1]) + (size[1] - TOP_PX / 2) * TOP_M_PER_PX)
-        bands = [_poly(t, self._centre).reshape(-1, 1, 2) for t in pts if len(t) >= 2]
-        if bands:
-            cv2.polylines(self._canvas, bands, False, (222, 222, 222),
-                          max(1, round(3.2 / TOP_M_PER_PX)), cv2.LINE_AA, shift=2)
-
-    def frame(self, ego: EgoState, users: RoadUsers | None, path_xy: npt.NDArray[np.float64],
-              *, collided: bool = False, quality: int = 80) -> bytes:
-        """One frame as JPEG bytes."""
-        centre = (ego.x_m, ego.y_m)
-        u0 = round((ego.x_m - self._centre[0]) / TOP_M_PER_PX)
-        v0 = round((self._centre[1] - ego.y_m) / TOP_M_PER_PX)
-        img = np.full((TOP_PX, TOP_PX, 3), 250, np.uint8)
-        h, w = self._canvas.shape[:2]
-        su, sv = slice(max(u0, 0), min(u0 + TOP_PX, w)), slice(max(v0, 0), min(v0 + TOP_PX, h))
-        if su.start < su.stop and sv.start < sv.stop:
-            img[sv.start - v0:sv.stop - v0, su.start - u0:su.stop - u0] = self._canvas[sv, su]
-        if len(path_xy) >= 2:
-            cv2.polylines(img, [_poly(path_xy, centre).reshape(-1, 1, 2)], False,
-                          (191, 95, 31), 1, cv2.LINE_AA, shift=2)
-        if users is not None:
-            for j in range(len(users)):
-                xy = users.xy_m[j]
-                if abs(xy[0] - centre[0]) > 50 or abs(xy[1] - centre[1]) > 50:
-                    continue
-                c = box_corners(xy[0], xy[1], users.heading_rad[j], users.length_m[j],
-                                users.width_m[j])
-                cv2.fillPoly(img, [_poly(c, centre)], (120, 120, 120), cv2.LINE_AA, shift=2)
-        poly = _poly(box_corners(ego.x_m, ego.y_m, ego.heading_rad, ego.length_m, ego.width_m),
-                     centre)
-        cv2.fillPoly(img, [poly], (40, 40, 200) if collided else (10, 163, 240), cv2.LINE_AA,
-                     shift=2)
-        cv2.polylines(img, [poly], True, (0, 0, 0), 1, cv2.LINE_AA, shift=2)
-        cv2.putText(img, f"{TOP_M_PER_PX * TOP_PX:.0f} m", (4, TOP_PX - 6),
-                    cv2.FONT_HERSHEY_SIMPLEX, 0.35, (90, 90, 90), 1, cv2.LINE_AA)
-        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, quality])
-        if not ok:  # pragma: no cover - OpenCV encodes any uint8 image
-            raise RuntimeError("JPEG encoding failed")
-        return bytes(buf)
-
-
-def shrink_png_to_jpeg(png: bytes, width: int = 480, quality: int = 80) -> bytes | None:
-    """A PNG (e.g. an episode's trajectory.png) as a smaller JPEG; None if unreadable."""
-    img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
-    if img is None:
-        return None
-    h, w = img.shape[:2]
-    if w > width:
-        img = cv2.resize(img, (width, round(h * width / w)), interpolation=cv2.INTER_AREA)
-    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, quality])
-    return bytes(buf) if ok else None

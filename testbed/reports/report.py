@@ -48,8 +48,10 @@ from testbed.datatypes import WorldState
 from testbed.errors import InputError
 from testbed.fileio import write_atomic
 from testbed.logs.reader import read_log
+from testbed.metrics.rates import is_rate
 from testbed.predict.odometry import OdometryPredictor
 from testbed.reports import plots
+from testbed.reports.topdown import REPLAY_STYLE, TopDown
 
 REPORT_NAME = "report.html"
 
@@ -232,13 +234,9 @@ def _fmt_num(v: object) -> str:
     return esc(v)
 
 
-def _is_rate(v: object) -> bool:
-    return isinstance(v, dict) and "value" in v and "n" in v
-
-
 def fmt_kpi(v: object) -> str:
     """HTML of one KPI value: a rate as ``value [low–high] k/n``, a number, else JSON."""
-    if _is_rate(v):
+    if is_rate(v):
         assert isinstance(v, dict)
         if v.get("value") is None:
             return f'<span class="none">– (n = {esc(v.get("n"))})</span>'
@@ -258,7 +256,7 @@ def fmt_kpi(v: object) -> str:
 def _fmt_nested(v: object, depth: int = 0) -> str:
     """HTML of a nested value: ``key value`` pairs, numbers rounded, strings escaped."""
     if isinstance(v, dict) and depth < 4:
-        if _is_rate(v):
+        if is_rate(v):
             return fmt_kpi(v)
         return "; ".join(f"<b>{esc(k)}</b> {_fmt_nested(x, depth + 1)}" if
                          not isinstance(x, dict) else
@@ -301,7 +299,7 @@ def kpi_table(kpis: dict[str, Any]) -> str:
     extra = {k: v for k, v in kpis.items() if k not in ("overall", "by_class")}
     # another breakdown (e.g. by_profile: name to KPIs) gets a table of its own
     groups = {k: v for k, v in extra.items() if isinstance(v, dict) and v
-              and all(isinstance(x, dict) and not _is_rate(x) for x in v.values())}
+              and all(isinstance(x, dict) and not is_rate(x) for x in v.values())}
     for key, group in sorted(groups.items()):
         g_rows = sorted((str(n), k) for n, k in group.items())
         g_cols = _kpi_columns([k for _n, k in g_rows])
@@ -527,14 +525,15 @@ def _replay(res: BatteryResults, row: dict[str, Any], index: int) -> str | None:
     for _t, u in log.road_users:
         for j, uid in enumerate(u.ids):
             by_id.setdefault(uid, []).append(u.xy_m[j])
-    top = plots.TopDown([path_xy] + [_split_track(np.asarray(v)) for v in by_id.values()])
+    top = TopDown(REPLAY_STYLE,
+                  tracks=[path_xy] + [_split_track(np.asarray(v)) for v in by_id.values()])
     frames = []
     window = _replay_window(n, critical)
     for i in window:
         t, ego = log.ego[i]
         collided = bool(row.get("collision")) and i == n - 1
-        f: dict[str, Any] = {"top": data_uri(top.frame(ego, users.get(t), path_xy[:i + 1],
-                                                       collided=collided), "image/jpeg")}
+        f: dict[str, Any] = {"top": data_uri(top.jpeg(ego, users.get(t), path_xy[:i + 1],
+                                                      collided=collided), "image/jpeg")}
         for c in CAMERAS:
             fr = _latest(cams[c], cam_t[c], t)
             f[c] = data_uri(fr.jpeg, "image/jpeg") if fr is not None else None

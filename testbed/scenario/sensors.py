@@ -18,7 +18,6 @@ from pydantic import ConfigDict
 _STRICT = ConfigDict(extra="forbid")
 
 
-CAMERA_NAMES = ("front", "left", "right")
 
 
 @dataclass(frozen=True, slots=True)

@@ -32,8 +32,6 @@ from testbed.sensors.lighting import PRESETS, U8Image
 from testbed.sensors.render import Renderer
 from testbed.sim.mapgeometry import MapGeometry
 
-CAMERA_FAULTS = (FaultKind.CAMERA_BLACKOUT, FaultKind.FROZEN_FRAME, FaultKind.GARBAGE_FRAME)
-
 
 class CameraRig:
     """All cameras of the ego, with sensor effects, frame rate and faults.
