@@ -306,7 +306,7 @@ def print_summary(result: BatteryResult) -> None:
           f"{o['failed_episodes']} failed, {o['pairs']} pairs")
     for name in ("pair_collision_rate", "collision_prevented_rate", "induced_rate",
                  "intervention_rate", "nuisance_no_collision_rate", "warning_rate",
-                 "collision_rate", "offroad_rate"):
+                 "collision_rate", "driver_only_collision_rate", "offroad_rate"):
         print(f"  {name:<26} {pct(o[name])}")
     print(f"  {'interventions/km':<26} {o['interventions_per_km']}")
     print(f"  {'MPC p50/p99':<26} {o['mpc_p50_ms']} / {o['mpc_p99_ms']} ms "

@@ -8,7 +8,7 @@ Rates, each ``{"value", "low", "high", "n", "k"}`` with the 95 % Wilson interval
 (:mod:`testbed.metrics.rates`; ``value`` None when ``n`` is 0):
 
 - ``pair_collision_rate``: pairs whose driver-only episode collided over all pairs
-  (without pairs: over driver-only episodes);
+  (``n`` 0 without pairs: ``driver_only_collision_rate`` counts every driver-only episode);
 - ``collision_prevented_rate``: pairs whose driver-only episode collided and whose
   assisted episode did not, over the pairs whose driver-only episode collided (the same
   definition as the paired evaluation's key of that name);
@@ -20,8 +20,8 @@ Rates, each ``{"value", "low", "high", "n", "k"}`` with the 95 % Wilson interval
   whose assisted episode had an intervention (the paired evaluation's
   ``nuisance_rate`` leaves out near misses as well);
 - ``warning_rate``: assisted episodes with at least one warning;
-- ``collision_rate``: collisions over the assisted episodes (driver-only ones when the
-  battery is not paired); ``driver_only_collision_rate`` beside it;
+- ``collision_rate``: collisions over the assisted episodes (``n`` 0 without any);
+  ``driver_only_collision_rate``: collisions over the driver-only episodes;
 - ``offroad_rate``: assisted episodes that left the road.
 
 Counts and means: ``episodes`` (rows), ``failed_episodes``, ``pairs``,
@@ -78,22 +78,19 @@ def kpis(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     ast = [r for r in ok if r["mode"] == ASSISTED]
     haz = [(d, a) for d, a in pairs if d["collision"]]
     safe = [(d, a) for d, a in pairs if not d["collision"]]
-    hazard = (rate(len(haz), len(pairs)) if pairs
-              else rate(sum(r["collision"] for r in drv), len(drv)))
     km = sum(float(r["distance_m"]) for r in ast) / 1e3
     solve_ms = np.array([v for r in ast for v in (r.get("mpc_solve_ms") or [])], float)
     leads = [lead_time_s(d, a) for d, a in haz]
     out: dict[str, Any] = {
         "episodes": len(rows), "failed_episodes": len(rows) - len(ok), "pairs": len(pairs),
-        "pair_collision_rate": hazard,
+        "pair_collision_rate": rate(len(haz), len(pairs)),
         "collision_prevented_rate": rate(sum(not a["collision"] for _, a in haz), len(haz)),
         "induced_rate": rate(sum(bool(a["collision"]) for _, a in safe), len(safe)),
         "intervention_rate": rate(sum(r["interventions"] > 0 for r in ast), len(ast)),
         "nuisance_no_collision_rate": rate(sum(a["interventions"] > 0 for _, a in safe),
                                            len(safe)),
         "warning_rate": rate(sum(r["warnings"] > 0 for r in ast), len(ast)),
-        "collision_rate": (rate(sum(bool(r["collision"]) for r in ast), len(ast)) if ast
-                           else rate(sum(bool(r["collision"]) for r in drv), len(drv))),
+        "collision_rate": rate(sum(bool(r["collision"]) for r in ast), len(ast)),
         "driver_only_collision_rate": rate(sum(bool(r["collision"]) for r in drv), len(drv)),
         "offroad_rate": rate(sum(r["outcome"] == "offroad" for r in ast), len(ast)),
         "interventions": int(sum(r["interventions"] for r in ast)),
