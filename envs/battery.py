@@ -43,10 +43,12 @@ from testbed.battery.runner import (
     BatteryResult,
     consolidate,
     read_row,
+    store_row,
     units_of,
 )
 from testbed.battery.spec import plan
 from testbed.errors import InputError
+from testbed.fileio import write_atomic
 from testbed.loop.outputs import timing_record, write_outputs
 from testbed.reports.report import write_report
 from testbed.scenario import Mode
@@ -137,13 +139,11 @@ def run_policy_battery(battery: str | Path, policy: Policy, out: str | Path, *,
             "observation": observation, "units": [u.key for u in units],
             "command": shlex.join([Path(sys.argv[0]).name, *sys.argv[1:]])}
     (out_dir / EPISODES_DIR).mkdir(parents=True, exist_ok=True)
-    (out_dir / HEAD).write_text(json.dumps(head, indent=2) + "\n")
+    write_atomic(out_dir / HEAD, json.dumps(head, indent=2) + "\n")
     for unit in units:
         shutil.rmtree(unit.out_dir, ignore_errors=True)
         row = run_policy_unit(unit, policy, label, observation, env_kwargs)
-        Path(unit.out_dir).mkdir(parents=True, exist_ok=True)
-        (Path(unit.out_dir) / "row.json").write_text(json.dumps(row, indent=1,
-                                                                sort_keys=True) + "\n")
+        store_row(unit, row)
         assert read_row(Path(unit.out_dir)) is not None
     rows, kpis = consolidate(out_dir, units, head)
     page = None

@@ -163,7 +163,8 @@ def read_row(unit_dir: Path) -> dict[str, Any] | None:
         return None
 
 
-def _store_row(unit: Unit, row: dict[str, Any]) -> None:
+def store_row(unit: Unit, row: dict[str, Any]) -> None:
+    """A finished unit's row.json, written atomically last (the unit is then done)."""
     d = Path(unit.out_dir)
     d.mkdir(parents=True, exist_ok=True)
     write_atomic(d / ROW, json.dumps(row, indent=1, sort_keys=True) + "\n")
@@ -266,7 +267,7 @@ def run_battery(path: str | Path, out: str | Path, *, workers: int = 1,
                         list(done.values()))
     try:
         for unit, row in _run(ex, longest_first(todo)):
-            _store_row(unit, row)
+            store_row(unit, row)
             progress.update(row)
     finally:
         progress.close()

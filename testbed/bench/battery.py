@@ -130,6 +130,6 @@ def run_battery_bench(out: Path, battery: Path | None = None, quick: bool = Fals
     out.parent.mkdir(parents=True, exist_ok=True)
     write_atomic(out, json.dumps(result, indent=2) + "\n")
     md = battery_table(result)
-    out.with_suffix(".md").write_text(md)
+    write_atomic(out.with_suffix(".md"), md)
     print(md)
     return result

@@ -105,7 +105,7 @@ def run_env_bench(out: Path, quick: bool = False) -> dict[str, Any]:
                      f"{r['step_ms_p99']:.2f} | "
                      f"{'-' if ratio is None else f'{ratio:.2f}'} |")
     table = "\n".join(lines) + "\n"
-    out.with_suffix(".md").write_text(
+    write_atomic(out.with_suffix(".md"),
         f"Environment steps per second ({steps} steps each, {result['machine']['cores']} "
         f"cores, `testbed bench --envs`); the ratio is raw `intersection-v2` (our "
         f"configuration) steps/s over ours.\n\n" + table)

@@ -45,6 +45,7 @@ from testbed.control.mpc import (
 )
 from testbed.control.risk import RiskMonitor
 from testbed.datatypes import AppliedControl, DriverInput, WorldState
+from testbed.fileio import write_atomic
 from testbed.loop.episode import run_episode
 from testbed.loop.setup import prepare
 
@@ -183,13 +184,13 @@ def run_mpc_bench(out: Path, *, seeds: int = 1, max_ticks: int = 400,
               "machine": machine()}
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2) + "\n")
+    write_atomic(out, json.dumps(result, indent=2) + "\n")
     lines = ["| solver | solves | p50 [ms] | p99 [ms] | max [ms] | failures | soft |",
              "|---|---|---|---|---|---|---|"]
     lines += [f"| {r['solver']} | {r['solves']} | {r['p50_ms']} | {r['p99_ms']} | "
               f"{r['max_ms']} | {100 * float(r['failure_rate']):.1f}% | "  # type: ignore[arg-type]
               f"{100 * float(r['soft_rate']):.1f}% |" for r in rows]  # type: ignore[arg-type]
-    out.with_suffix(".md").write_text(
+    write_atomic(out.with_suffix(".md"),
         f"MPC N={cfg.steps}, dt={cfg.dt_s} s, up to {cfg.max_users} road users "
         f"(mean {result['users_per_solve_mean']}), {len(cases)} recorded ticks\n\n"
         + "\n".join(lines) + "\n")

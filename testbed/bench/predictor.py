@@ -67,7 +67,7 @@ def run_predictor_bench(out: Path, model: Path | None = None, quick: bool = Fals
           f"{r['train_s']} s. One core, batch 1, the networks on ONNX Runtime; 1-minute "
           f"load average while measuring: {os.getloadavg()[0]:.2f} on {os.cpu_count()} "
           "cores.\n")
-    out.with_suffix(".md").write_text(md)
+    write_atomic(out.with_suffix(".md"), md)
     print(md)
     return result
 

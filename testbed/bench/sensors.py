@@ -80,7 +80,7 @@ def run_sensor_bench(out: Path, quick: bool = False) -> dict[str, Any]:
               "with cameras, rendering, blur and noise of the three images); the JPEG "
               "encoding of the episode log happens in the log writer, outside it. Each "
               f"tick counts with the least of {SENSOR_PASSES} passes over the same ticks."]
-    out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    write_atomic(out.with_suffix(".md"), "\n".join(lines) + "\n")
     print("\n".join(lines))
     return result
 

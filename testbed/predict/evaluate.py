@@ -27,6 +27,7 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
+from testbed.fileio import write_atomic
 from testbed.predict.model import TrajectoryModel
 from testbed.predict.train import Prepared, expert_errors, impute_missing, mean_nll
 
@@ -278,5 +279,5 @@ def plots(errors: Errors, summary: dict[str, Any], accel: FloatArray | None,
 def write_evaluation(summary: dict[str, Any], out: Path) -> None:
     """summary.json and evaluation.md into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    (out / "evaluation.md").write_text(markdown(summary))
+    write_atomic(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    write_atomic(out / "evaluation.md", markdown(summary))

@@ -21,7 +21,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
-import os
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,6 +33,7 @@ import torch
 
 from testbed.datatypes import Prediction, SensorFrame
 from testbed.errors import InputError
+from testbed.fileio import atomic_path
 from testbed.predict.arbiter import UNCERTAIN_THRESHOLD_M, choose_from_errors
 from testbed.predict.basis import PolynomialBasis
 from testbed.predict.batch import CAMERAS, PredictorInputs
@@ -414,12 +414,8 @@ class TrajectoryModel:
                                           self.predictor.backbone.config.children],
                    "predictor": self.predictor.state_dict(),
                    "estimator": self.estimator.state_dict(), "meta": self.meta}
-        tmp = path.with_name(f".{path.name}.tmp")
-        with open(tmp, "wb") as fh:
-            torch.save(payload, fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        tmp.replace(path)
+        with atomic_path(path) as tmp:
+            torch.save(payload, tmp)
 
     @classmethod
     def load(cls, path: Path) -> TrajectoryModel:

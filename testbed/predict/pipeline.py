@@ -19,6 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from testbed.errors import InputError
+from testbed.fileio import write_atomic
 from testbed.logs.dataset_cut import CAN_FIELDS, IMU_FIELDS
 from testbed.logs.dataset_store import Dataset, split_of
 from testbed.predict.evaluate import (
@@ -117,7 +118,7 @@ def run_training(data_dir: Path, model_path: Path, *, spec: ModelSpec | None = N
     if plan_file.exists() and json.loads(plan_file.read_text()) != plan:
         for ckpt in work.glob("*.ckpt"):  # other data or settings: do not resume from them
             ckpt.unlink()
-    plan_file.write_text(json.dumps(plan, indent=1, sort_keys=True))
+    write_atomic(plan_file, json.dumps(plan, indent=1, sort_keys=True))
     idx = _splits(ds)
     t0 = time.perf_counter()
     prepared: dict[str, Prepared] = {}

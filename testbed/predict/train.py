@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import hashlib
 import math
-import os
 import sys
 import time
 from collections.abc import Callable
@@ -32,6 +31,7 @@ import numpy.typing as npt
 import torch
 from tqdm import tqdm
 
+from testbed.fileio import atomic_path
 from testbed.predict.batch import PredictorInputs
 from testbed.predict.mixture import GmmLossWeights, gmm_loss, gmm_nll
 from testbed.predict.model import ModelSpec, TrajectoryModel, past_coefficients, resize_images
@@ -314,10 +314,9 @@ def _epochs(model: TrajectoryModel, net: torch.nn.Module, loss_fn: Loss, train: 
             state["best_state"] = {k: v.clone() for k, v in net.state_dict().items()}
         else:
             state["bad"] += 1
-        tmp = ckpt.with_name(ckpt.name + ".tmp")
-        torch.save({"net": net.state_dict(), "opt": opt.state_dict(), "state": state,
-                    "sched": None if sched is None else sched.state_dict()}, tmp)
-        os.replace(tmp, ckpt)
+        with atomic_path(ckpt) as tmp:
+            torch.save({"net": net.state_dict(), "opt": opt.state_dict(), "state": state,
+                        "sched": None if sched is None else sched.state_dict()}, tmp)
         bar.update(1)
         bar.set_postfix(train=f"{total / max(count, 1):.3f}", val=f"{val_loss:.3f}")
         if bar.disable:  # no terminal (a log, CI): tqdm is quiet, so one line per epoch
