@@ -116,19 +116,18 @@ def all_imports(root: Path = ROOT) -> list[Import]:
     return [imp for f in files for imp in imports_of(f, root)]
 
 
-def upward(imports: list[Import]) -> list[str]:
+def upward(imports: list[Import], root: Path = ROOT) -> list[str]:
     """The imports that run up the layer table (or name a package the table lacks)."""
     bad = []
     for imp in imports:
         src, dst = package_of(imp.module), package_of(imp.target)
         if src == dst:
             continue
+        where = f"{imp.path.relative_to(root)}:{imp.line}"
         if src not in RANK or dst not in RANK:
-            bad.append(f"{imp.path.relative_to(ROOT)}:{imp.line}: {src} or {dst} is not in "
-                       "the layer table")
+            bad.append(f"{where}: {src} or {dst} is not in the layer table")
         elif RANK[dst] > RANK[src]:
-            bad.append(f"{imp.path.relative_to(ROOT)}:{imp.line}: {src} imports {imp.target}"
-                       f" ({dst} is a layer above {src})")
+            bad.append(f"{where}: {src} imports {imp.target} ({dst} is a layer above {src})")
     return bad
 
 
@@ -200,17 +199,19 @@ def test_lazy_imports_say_why() -> None:
 
 
 def test_a_planted_upward_import_is_caught(tmp_path: Path) -> None:
-    """The check fails on an upward import, at module level or hidden in a function."""
-    for body in ("from testbed.loop.stepper import Stepper\n",
-                 "def f() -> None:\n    # lazy: planted\n    import testbed.battery.runner\n"):
-        pkg = tmp_path / "testbed" / "sim"
-        pkg.mkdir(parents=True, exist_ok=True)
+    """The check fails on an upward import, at module level or hidden in a function, and
+    a lazy import without its reason is reported."""
+    pkg = tmp_path / "testbed" / "sim"
+    pkg.mkdir(parents=True)
+    for body, lazy in (("from testbed.loop.stepper import Stepper\n", False),
+                       ("def f() -> None:\n    import testbed.battery.runner\n", True)):
         (pkg / "planted.py").write_text(body)
         found = imports_of(pkg / "planted.py", tmp_path)
-        assert len(found) == 1
-        bad = [f"{i.module} -> {i.target}" for i in found
-               if RANK[package_of(i.target)] > RANK[package_of(i.module)]]
-        assert bad == [f"testbed.sim.planted -> {found[0].target}"]
+        bad = upward(found, tmp_path)
+        assert len(bad) == 1
+        assert bad[0].startswith("testbed/sim/planted.py:")
+        assert "a layer above sim" in bad[0]
+        assert [i.lazy and not i.reason for i in found] == [lazy]
 
 
 def test_a_planted_cycle_is_caught() -> None:
@@ -219,14 +220,24 @@ def test_a_planted_cycle_is_caught() -> None:
     assert package_cycles([a, b]) == ["drivers <-> sim"]
 
 
-@pytest.mark.parametrize("heavy", ["torch", "casadi", "libsumo", "highway_env"])
-def test_a_light_command_does_not_load_heavy_libraries(heavy: str) -> None:
-    """``testbed --help`` and the scenario loader stay light (why the lazy imports exist)."""
+LIGHT = {
+    # `testbed --help`, scenario files, the protocols and the measures
+    "testbed.cli, testbed.scenario, testbed.predict, testbed.metrics":
+        ("torch", "casadi", "libsumo", "highway_env", "onnxruntime", "matplotlib", "cv2"),
+    # a driver-only episode: no solver, no network, neither simulator until it starts
+    "testbed.loop.episode, testbed.loop.outputs":
+        ("torch", "casadi", "libsumo", "highway_env", "onnxruntime"),
+}
+
+
+@pytest.mark.parametrize("modules", sorted(LIGHT))
+def test_light_paths_do_not_load_heavy_libraries(modules: str) -> None:
+    """What the lazy imports are for: these imports load none of the heavy libraries."""
     import subprocess
     import sys
 
-    code = ("import sys, testbed.cli, testbed.scenario, testbed.predict, testbed.metrics; "
-            f"print({heavy!r} in sys.modules)")
+    code = (f"import sys, {modules}; "
+            f"print(sorted(m for m in {LIGHT[modules]!r} if m in sys.modules))")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True)
-    assert res.stdout.strip() == "False"
+    assert res.stdout.strip() == "[]"
