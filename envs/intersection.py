@@ -310,10 +310,9 @@ class IntersectionEnv(gym.Env[Any, npt.NDArray[np.float32]]):
         return flatten(obs) if self.flat else obs
 
     def _decision(self) -> tuple[GateAction, float, float]:
-        decisions = getattr(self._copilot, "decisions", None)
-        if not decisions:
+        d = self._copilot.last_decision() if self._copilot is not None else None
+        if d is None:
             return GateAction.PASS, 0.0, 0.0
-        d = decisions[-1]
         risk, conf = d.risk.p_collision, d.risk.confidence
         return (d.action, float(risk) if math.isfinite(risk) else 0.0,
                 float(conf) if math.isfinite(conf) else 0.0)

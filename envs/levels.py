@@ -13,6 +13,7 @@ import enum
 
 from testbed.control.base import CoPilot, PassThrough
 from testbed.control.fallback import to_limits
+from testbed.control.track import PredictionTrack
 from testbed.datatypes import (
     AppliedControl,
     Decision,
@@ -64,7 +65,6 @@ class WarnOnly(CoPilot):
 
     def correct(self, world: WorldState, driver: DriverInput, control: AppliedControl
                 ) -> AppliedControl:
-
         inner = self.inner
         inner.correct(world, driver, control)  # shadow: decides, corrects nothing
         decision = inner.decisions[-1]
@@ -79,6 +79,12 @@ class WarnOnly(CoPilot):
 
     def summary(self) -> dict[str, object]:
         return self.inner.summary()
+
+    def last_decision(self) -> Decision | None:
+        return self.inner.last_decision()
+
+    def prediction_track(self) -> PredictionTrack | None:
+        return self.inner.prediction_track()
 
     def timing(self) -> dict[str, object]:
         return self.inner.timing()

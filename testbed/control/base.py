@@ -11,7 +11,7 @@ from __future__ import annotations
 import abc
 
 from testbed.control.track import PredictionTrack
-from testbed.datatypes import AppliedControl, DriverInput, SensorFrame, WorldState
+from testbed.datatypes import AppliedControl, Decision, DriverInput, SensorFrame, WorldState
 
 
 class CoPilot(abc.ABC):
@@ -42,6 +42,10 @@ class CoPilot(abc.ABC):
     def summary(self) -> dict[str, object]:
         """Deterministic figures merged into the episode summary (default none)."""
         return {}
+
+    def last_decision(self) -> Decision | None:
+        """The gate's decision this tick (default: none, the driver's input goes through)."""
+        return None
 
     def prediction_track(self) -> PredictionTrack | None:
         """What the co-pilot predicted along the episode, to score (default: nothing)."""

@@ -132,9 +132,7 @@ class ParallelAutonomy(CoPilot):
         """A new episode (the MPC stays built)."""
         self.gate.reset()
         self.mpc.reset()
-        reset = getattr(self.motion, "reset", None)
-        if reset is not None:
-            reset()
+        self.motion.reset()
         self.decisions.clear()
         self.interventions.clear()
         self._frame, self._prev, self._plan, self._plan_age = None, None, None, 0
@@ -250,6 +248,10 @@ class ParallelAutonomy(CoPilot):
                     "fallbacks": by[MpcStatus.FALLBACK], "shifted": by[MpcStatus.SHIFTED],
                     "soft": by[MpcStatus.SOFT]},
         }
+
+    def last_decision(self) -> Decision | None:
+        """The gate's decision of the last ``correct`` (None before the first)."""
+        return self.decisions[-1] if self.decisions else None
 
     def prediction_track(self) -> PredictionTrack:
         """Every tick's pose and prediction (scored by ``testbed.metrics.prediction``)."""

@@ -37,7 +37,16 @@ class UserForecast:
 
 
 class UserMotion(Protocol):
-    """A motion model of the other road users (pluggable)."""
+    """A motion model of the other road users (pluggable). A stateful one learns from
+    each tick's users (``observe``, once per tick) and forgets at ``reset``."""
+
+    def reset(self) -> None:
+        """A new episode starts."""
+        ...
+
+    def observe(self, time_s: float, users: RoadUsers) -> None:
+        """This tick's road users."""
+        ...
 
     def forecast(self, users: RoadUsers, times_s: FloatArray) -> UserForecast:
         """Footprints of ``users`` at ``times_s`` [T] seconds from now."""
@@ -74,7 +83,13 @@ def sanitise_users(users: RoadUsers) -> tuple[np.ndarray, FloatArray, FloatArray
 @dataclass(frozen=True, slots=True)
 class ConstantVelocity:
     """Every road user keeps its speed along its current heading (the standard
-    constant-velocity assumption, the same as the time-to-collision's)."""
+    constant-velocity assumption, the same as the time-to-collision's). Stateless."""
+
+    def reset(self) -> None:
+        return None
+
+    def observe(self, time_s: float, users: RoadUsers) -> None:
+        return None
 
     def forecast(self, users: RoadUsers, times_s: FloatArray) -> UserForecast:
         keep, xy, heading, speed, length, width = sanitise_users(users)

@@ -129,9 +129,7 @@ class RiskMonitor:
                 means no usable prediction (confidence 0, the held input's risk stands in).
             control: what the driver's current input applies.
         """
-        observe = getattr(self.motion, "observe", None)
-        if observe is not None:  # a stateful motion model sees every tick once
-            observe(world.time_s, world.others)
+        self.motion.observe(world.time_s, world.others)  # a stateful model sees every tick
         valid = _finite_prediction(prediction)
         e = world.ego
         if (e.speed_mps < self.config.standstill_mps
