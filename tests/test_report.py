@@ -16,7 +16,7 @@ from report_cases import EVIL, build
 
 from testbed.cli import main
 from testbed.errors import InputError
-from testbed.reports import report
+from testbed.reports import html, replay, report
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -67,7 +67,7 @@ def test_replay_frames_are_data_uris(page: str) -> None:
     assert len(blocks) == 3  # the collision, then the two real episodes
     for _rid, text in blocks:
         frames = json.loads(text)
-        assert 1 <= len(frames) <= report.REPLAY_FRAMES
+        assert 1 <= len(frames) <= replay.REPLAY_FRAMES
         for f in frames:
             assert set(f) == {"front", "left", "right", "top", "label"}
             assert all(f[v].startswith("data:image/jpeg;base64,") for v in
@@ -146,18 +146,18 @@ def test_kpi_formatting() -> None:
 
 
 def test_replay_window() -> None:
-    w = report._replay_window(1000, 999)
-    assert len(w) == report.REPLAY_FRAMES
+    w = replay.replay_window(1000, 999)
+    assert len(w) == replay.REPLAY_FRAMES
     assert w[-1] == 999
-    assert all(b - a == report.REPLAY_STEP for a, b in itertools.pairwise(w))
-    w = report._replay_window(1000, 0)
+    assert all(b - a == replay.REPLAY_STEP for a, b in itertools.pairwise(w))
+    w = replay.replay_window(1000, 0)
     assert w[0] == 0
-    assert len(w) == report.REPLAY_FRAMES
-    assert report._replay_window(12, 3) == [3, 8]  # through the critical tick, in range
+    assert len(w) == replay.REPLAY_FRAMES
+    assert replay.replay_window(12, 3) == [3, 8]  # through the critical tick, in range
 
 
 def test_script_json_cannot_close_its_element() -> None:
-    s = report._script_json({"x": "</script><script>alert(1)</script>&"})
+    s = html.script_json({"x": "</script><script>alert(1)</script>&"})
     assert "<" not in s
     assert ">" not in s
     assert "&" not in s
@@ -194,7 +194,7 @@ def test_trained_model_samples(battery_dir: Path) -> None:
     res = report.load_results(battery_dir)
     res.battery = {**res.battery, "model": str(model)}
     row = next(r for r in res.rows if r["key"] == "0123456789ab-assisted")
-    figure, caption = report._prediction_figure(res, row)
+    figure, caption = replay.prediction_figure(res, row)
     assert figure is not None
     assert figure.startswith(b"\x89PNG")
     assert "from the trained model default.pt" in caption

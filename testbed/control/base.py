@@ -13,6 +13,10 @@ import abc
 from testbed.control.track import PredictionTrack
 from testbed.datatypes import AppliedControl, Decision, DriverInput, SensorFrame, WorldState
 
+#: Log topics of the co-pilot (JSON): every tick, and the ticks it corrects the driver.
+TOPIC_DECISION = "/copilot/decision"
+TOPIC_INTERVENTION = "/copilot/intervention"
+
 
 class CoPilot(abc.ABC):
     """Predictor, risk monitor, gate and MPC, behind one verb (``correct``).

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from testbed.control.base import CoPilot
+from testbed.control.base import TOPIC_DECISION, TOPIC_INTERVENTION, CoPilot
 from testbed.control.corridor import Corridor
 from testbed.control.fallback import (
     DEFAULT_FALLBACK,
@@ -77,10 +77,6 @@ class CoPilotConfig:
 
 
 DEFAULT_COPILOT = CoPilotConfig()
-
-#: Log topics of the co-pilot (JSON): every tick, and the ticks it corrects the driver.
-TOPIC_DECISION = "/copilot/decision"
-TOPIC_INTERVENTION = "/copilot/intervention"
 
 
 def magnitude(a: AppliedControl, b: AppliedControl) -> float:

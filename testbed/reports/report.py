@@ -21,61 +21,41 @@ Every string that comes from a battery, a scenario or a row is HTML-escaped
 with ``<``, ``>`` and ``&`` written as JSON escapes, and the script puts text into the
 page only through ``textContent``.
 
-The predictor is reached through ``testbed.predict``'s public API (this module never
-imports torch itself): with a model in ``battery.json``, its samples at the chosen
-frames; without one, the odometry (CTRV) stand-in's mean and the risk monitor's spread
-draws around it, as the caption says.
+The figures read from the episode logs (timelines, the predictor's samples, the replay)
+are :mod:`testbed.reports.replay`'s; the battery's files are read by
+:mod:`testbed.reports.results`.
 """
 
 from __future__ import annotations
 
-import base64
-import bisect
-import contextlib
-import dataclasses
-import html
 import json
 import math
 import os
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from testbed.datatypes import WorldState
 from testbed.errors import InputError
 from testbed.fileio import write_atomic
-from testbed.logs.reader import read_log
 from testbed.metrics.rates import is_rate
-from testbed.predict.odometry import OdometryPredictor
 from testbed.reports import plots
-from testbed.reports.topdown import REPLAY_STYLE, TopDown
+from testbed.reports.html import esc, img
+from testbed.reports.replay import (
+    REPLAY_EPISODES,
+    TIMELINE_EPISODES,
+    forget_logs,
+    prediction_figure,
+    replay,
+    timeline,
+)
+from testbed.reports.results import BatteryResults, finite_or_none, load_results, read_json
 
 REPORT_NAME = "report.html"
 
-#: Replay: episodes shown, frames per episode at most, ticks between frames.
-REPLAY_EPISODES = 4
-REPLAY_FRAMES = 60
-REPLAY_STEP = 5
-#: Risk and confidence timelines: assisted episodes shown.
-TIMELINE_EPISODES = 4
-#: Trajectory figure: frames of one assisted episode.
-PREDICTION_FRAMES = 4
+
 #: Worst-episodes table: rows shown.
 WORST_ROWS = 20
-#: The spread draws of the risk monitor around a prediction without samples.
-SPREAD_DRAWS = 64
 
-TOPIC_DECISION = "/copilot/decision"
-TOPIC_METRICS = "/episode/metrics"
-TOPIC_EGO = "/ego/state"
-TOPIC_USERS = "/world/road_users"
-CAMERAS = ("front", "left", "right")
-_CAMERA_TOPICS = tuple(f"/camera/{c}/compressed" for c in CAMERAS)
-_SENSOR_TOPICS = ("/sensors/can", "/sensors/imu", "/sensors/gnss",
-                  "/sensors/past_trajectory", "/sensors/faults")
 
 #: KPI columns in this order first; any other key of kpis.json follows, rendered generically.
 _KPI_ORDER = ("episodes", "failed_episodes", "pair_collision_rate", "collision_prevented_rate",
@@ -83,113 +63,8 @@ _KPI_ORDER = ("episodes", "failed_episodes", "pair_collision_rate", "collision_p
               "collision_rate", "interventions_per_km", "mpc_p99_ms")
 
 
-def esc(value: object) -> str:
-    """HTML-escaped text of any value (quotes too: safe in attributes)."""
-    return html.escape("" if value is None else str(value), quote=True)
-
-
-def data_uri(data: bytes, mime: str) -> str:
-    """A ``data:`` URI of ``data``."""
-    return f"data:{mime};base64,{base64.b64encode(data).decode('ascii')}"
-
-
-def _img(data: bytes | None, mime: str, alt: str, cls: str = "") -> str:
-    if data is None:
-        return f'<p class="none">{esc(alt)}: no data</p>'
-    c = f' class="{esc(cls)}"' if cls else ""
-    return f'<img{c} src="{data_uri(data, mime)}" alt="{esc(alt)}">'
-
-
-def _script_json(obj: object) -> str:
-    """JSON safe inside a ``<script>`` element (no ``</script>``, no ``<!--``)."""
-    return (json.dumps(obj, separators=(",", ":"), allow_nan=False)
-            .replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026"))
-
-
-# -- inputs ---------------------------------------------------------------------------------
-
-@dataclass
-class BatteryResults:
-    """What a battery folder holds, read back.
-
-    Attributes:
-        out_dir: the folder.
-        battery: battery.json (``{}`` if absent).
-        kpis: kpis.json (``{}`` if absent).
-        rows: episodes.parquet, one dict per unit (``overrides`` decoded from JSON).
-    """
-
-    out_dir: Path
-    battery: dict[str, Any]
-    kpis: dict[str, Any]
-    rows: list[dict[str, Any]]
-
-    def episode_dir(self, row: dict[str, Any]) -> Path:
-        """The unit's folder: ``DIR/episodes/<key>``, else the row's ``out_dir``."""
-        d = self.out_dir / "episodes" / str(row.get("key"))
-        if d.is_dir() or not row.get("out_dir"):
-            return d
-        return Path(str(row["out_dir"]))
-
-    def log_path(self, row: dict[str, Any]) -> Path | None:
-        p = self.episode_dir(row) / "episode.mcap"
-        return p if p.is_file() else None
-
-
-def _read_json(path: Path) -> dict[str, Any]:
-    if not path.is_file():
-        return {}
-    try:
-        got = json.loads(path.read_text())
-    except (OSError, ValueError) as err:
-        raise InputError(str(path), "", f"not readable JSON ({err})") from None
-    if not isinstance(got, dict):
-        raise InputError(str(path), "", "expected a JSON object")
-    return got
-
-
-def load_results(out_dir: Path) -> BatteryResults:
-    """Read a battery folder (``timing.parquet``'s columns, when there, joined into the
-    rows by key). Raises InputError when it holds no ``episodes.parquet``."""
-    import pyarrow.parquet as pq  # type: ignore[import-untyped]
-
-    out_dir = Path(out_dir)
-    table = out_dir / "episodes.parquet"
-    if not table.is_file():
-        raise InputError(str(out_dir), "", "no episodes.parquet: not a battery output "
-                                           "folder (testbed battery ... --out DIR)")
-    try:
-        rows = pq.read_table(table).to_pylist()
-    except Exception as err:  # pyarrow raises several kinds for a damaged file
-        raise InputError(str(table), "", f"not a readable parquet file ({err})") from None
-    timing = out_dir / "timing.parquet"  # the wall-clock columns, when kept apart
-    if timing.is_file():
-        try:
-            by_key = {t.get("key"): t for t in pq.read_table(timing).to_pylist()}
-        except Exception as err:  # as above
-            raise InputError(str(timing), "", f"not a readable parquet file ({err})") from None
-        for r in rows:
-            for k, v in by_key.get(r.get("key"), {}).items():
-                r.setdefault(k, v)
-    for r in rows:
-        ov = r.get("overrides")
-        if isinstance(ov, str):
-            with contextlib.suppress(ValueError):
-                r["overrides"] = json.loads(ov)
-    return BatteryResults(out_dir, _read_json(out_dir / "battery.json"),
-                          _read_json(out_dir / "kpis.json"), rows)
-
-
-# -- selection ------------------------------------------------------------------------------
-
-def _finite(v: object) -> float | None:
-    if isinstance(v, bool) or not isinstance(v, int | float):
-        return None
-    return float(v) if math.isfinite(v) else None
-
-
 def _ttc_key(row: dict[str, Any]) -> float:
-    v = _finite(row.get("min_ttc_s"))
+    v = finite_or_none(row.get("min_ttc_s"))
     return math.inf if v is None else v
 
 
@@ -210,15 +85,6 @@ def _assisted_pick(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
                                     -int(r.get("warnings") or 0), _ttc_key(r),
                                     str(r.get("key"))))
 
-
-def _title(row: dict[str, Any]) -> str:
-    return (f"{row.get('key')}  {row.get('class_name')}  seed {row.get('seed')}  "
-            f"{row.get('mode')}: {row.get('outcome')}"
-            + (f", min TTC {row['min_ttc_s']:.2f} s" if _finite(row.get("min_ttc_s"))
-               is not None else ""))
-
-
-# -- formatting -----------------------------------------------------------------------------
 
 def _fmt_num(v: object) -> str:
     if v is None:
@@ -318,260 +184,6 @@ def kpi_table(kpis: dict[str, Any]) -> str:
     return table
 
 
-# -- figures from the logs ------------------------------------------------------------------
-
-#: What the replay and the trajectory figure read (one read of a log serves both, and the
-#: timeline of the same episode).
-_FULL_TOPICS = (TOPIC_EGO, TOPIC_USERS, TOPIC_DECISION, TOPIC_METRICS, *_CAMERA_TOPICS,
-                *_SENSOR_TOPICS)
-_LOGS: dict[Path, tuple[frozenset[str], Any]] = {}
-
-
-def _read_log(path: Path, topics: Sequence[str]) -> Any:
-    """The log at ``path`` with at least ``topics`` decoded; the last read is kept for
-    the next section (reading a log, CRCs and decompression, is most of a report's cost)."""
-    got = _LOGS.get(path)
-    if got is not None and got[0] >= frozenset(topics):
-        return got[1]
-    want = frozenset(topics)
-    log = read_log(path, topics=sorted(want))
-    if want >= frozenset(_FULL_TOPICS):  # a full read; bounded: tens of MB each
-        if len(_LOGS) >= REPLAY_EPISODES + 2:
-            _LOGS.pop(next(iter(_LOGS)))
-        _LOGS[path] = (want, log)
-    return log
-
-
-def _timeline(res: BatteryResults, row: dict[str, Any]) -> plots.Timeline | None:
-    path = res.log_path(row)
-    if path is None:
-        return None
-    dec = _read_log(path, [TOPIC_DECISION]).messages.get(TOPIC_DECISION, [])
-    if not dec:
-        return None
-
-    def col(name: str) -> np.ndarray:
-        return np.asarray([float(d.get(name) if d.get(name) is not None else math.nan)
-                           for _t, d in dec])
-
-    times = np.asarray([t for t, _d in dec])
-    collision_s = float(times[-1]) if row.get("collision") else None
-    return plots.Timeline(_title(row), times, col("p_collision"), col("p_collision_hold"),
-                          col("confidence"), tuple(str(d.get("action")) for _t, d in dec),
-                          collision_s)
-
-
-def _model_path(res: BatteryResults) -> tuple[Path | None, str]:
-    """The battery's model file, resolved, and a note (why none when it is None)."""
-    m = res.battery.get("model")
-    if not m:
-        return None, "no model in battery.json"
-    p = Path(str(m))
-    candidates = [p] if p.is_absolute() else [p, res.out_dir / p]
-    src = res.battery.get("source")
-    if src and not p.is_absolute():
-        candidates.append(Path(str(src)).parent / p)
-    for c in candidates:
-        if c.is_file():
-            return c.resolve(), ""
-    return None, f"model file {m} not found"
-
-
-def _prediction_times(log: Any, row: dict[str, Any], horizon_s: float) -> list[int]:
-    """Tick indices of the trajectory figure: ticks where the ego moves (at least 2 m/s,
-    so that the paths are more than a dot) with the whole horizon ahead, at least 1 s
-    apart, nearest to 3 s, 1.5 s and 0 s before and 1 s after the first intervention;
-    without one, spread over the episode."""
-    times = [t for t, _e in log.ego]
-    dt = times[1] - times[0] if len(times) > 1 else 0.1
-    need = round(horizon_s / dt)
-    usable = [i for i in range(len(times) - need) if i >= round(1.0 / dt)]
-    moving = [i for i in usable if log.ego[i][1].speed_mps >= 2.0] or [
-        i for i in usable if log.ego[i][1].speed_mps > 0.3]
-    if not moving:
-        return []
-    first = _finite(row.get("first_intervention_s"))
-    if first is not None:
-        want = [first - 3.0, first - 1.5, first, first + 1.0]
-    else:
-        want = [times[moving[round(p)]] for p in
-                np.linspace(0, len(moving) - 1, PREDICTION_FRAMES + 2)[1:-1]]
-    chosen: list[int] = []
-    for w in want:
-        free = [i for i in moving if all(abs(times[i] - times[j]) >= 1.0 for j in chosen)]
-        if free:
-            chosen.append(min(free, key=lambda i: abs(times[i] - w)))
-    return sorted(chosen)[:PREDICTION_FRAMES]
-
-
-def _spread(mean_xy: np.ndarray, error_m: np.ndarray) -> np.ndarray:
-    """The risk monitor's fixed spread draws around a mean: per-axis sigma matching the
-    estimated L2 error."""
-    z = np.random.default_rng(0).standard_normal((SPREAD_DRAWS, 2))
-    sigma = error_m / math.sqrt(math.pi / 2.0)
-    return np.asarray(mean_xy[None] + z[:, None, :] * sigma[None, :, None])
-
-
-def _prediction_figure(res: BatteryResults, row: dict[str, Any]) -> tuple[bytes | None, str]:
-    """The trajectory figure of one assisted episode and its caption."""
-    path = res.log_path(row)
-    if path is None:
-        return None, "no log"
-    model_path, why = _model_path(res)
-    log = _read_log(path, _FULL_TOPICS)
-    if not log.ego or not log.can:
-        return None, "the log has no ego or sensor topics"
-    frames = log.sensor_frames(images=False)
-    if model_path is not None:
-        # lazy: torch loads only when the battery has a trained model
-        from testbed.predict.model import TrajectoryModel
-
-        model = TrajectoryModel.load(model_path).reseed(int(row.get("seed") or 0))
-        horizon = float(model.spec.horizons_s[-1])
-        caption = (f"Predicted samples (blue, {model.spec.samples} per frame, from the trained "
-                   f"model {esc(model_path.name)}; dashed: the arbiter's chosen mean) and the "
-                   "true path (red) over the prediction horizon; grey: the last seconds "
-                   "driven and the other road users at the frame's time.")
-    else:
-        model, odo = None, OdometryPredictor()
-        horizon = float(odo.horizons_s[-1])
-        caption = ("No trained model in this battery (" + esc(why) + "): the co-pilot ran the "
-                   "odometry (CTRV) stand-in, so the blue lines are its prediction: its mean "
-                   "(dashed) and the risk monitor's 64 spread draws around it (its estimated "
-                   "error), not samples of a learned distribution. Red: the true path over "
-                   "the horizon; grey: the last seconds driven and the other road users.")
-    users = {t: u for t, u in log.road_users}
-    cams = {topic: {f.time_s: f for f in log.images.get(topic, [])} for topic in _CAMERA_TOPICS}
-    times = [t for t, _e in log.ego]
-    dt = times[1] - times[0] if len(times) > 1 else 0.1
-    panels = []
-    for i in _prediction_times(log, row, horizon):
-        t, ego = log.ego[i]
-        frame = frames[i] if i < len(frames) and frames[i].time_s == t else None
-        if frame is None:
-            continue
-        if model is not None:
-            imgs = {c: cams[topic][t].decode() for c, topic in zip(CAMERAS, _CAMERA_TOPICS,
-                                                                     strict=True)
-                    if t in cams[topic]}
-            frame = dataclasses.replace(frame, images=imgs or None)
-            pred = model.predict(frame)
-        else:
-            world = WorldState(t, ego, users[t]) if t in users else None
-            if world is None:
-                continue
-            pred = odo.predict(world, frame)
-        samples = pred.samples_xy if len(pred.samples_xy) else _spread(pred.best_xy,
-                                                                       pred.best_error_m)
-        n_fut = round(horizon / dt)
-        true = np.asarray([[e.x_m, e.y_m] for _t, e in log.ego[i:i + n_fut + 1]])
-        past = np.asarray([[e.x_m, e.y_m] for _t, e in log.ego[max(0, i - round(3 / dt)):i + 1]])
-        panels.append(plots.PredictionPanel(
-            t, ego, past, true, plots.ego_to_map(ego, np.asarray(samples)),
-            plots.ego_to_map(ego, np.asarray(pred.best_xy)), users.get(t)))
-    return plots.prediction_panels(panels, _title(row)), caption
-
-
-# -- replay ---------------------------------------------------------------------------------
-
-def _split_track(xy: np.ndarray) -> np.ndarray:
-    """A road user's positions, cut where it jumped (a removed id that came back)."""
-    if len(xy) < 2:
-        return xy
-    jump = np.flatnonzero(np.hypot(*np.diff(xy, axis=0).T) > 10.0)
-    return xy[: jump[0] + 1] if len(jump) else xy
-
-
-def _replay_window(n: int, critical: int) -> list[int]:
-    """Tick indices of the replay: every REPLAY_STEP-th tick through the critical tick
-    (a collision's last tick, else the tick of the lowest TTC), at most REPLAY_FRAMES,
-    about three quarters of them before it."""
-    before = (3 * REPLAY_FRAMES) // 4
-    idx = [critical + j * REPLAY_STEP for j in range(-before, REPLAY_FRAMES - before)]
-    idx = [i for i in idx if 0 <= i < n]
-    while len(idx) < REPLAY_FRAMES and idx and idx[0] - REPLAY_STEP >= 0:
-        idx.insert(0, idx[0] - REPLAY_STEP)
-    while len(idx) < REPLAY_FRAMES and idx and idx[-1] + REPLAY_STEP < n:
-        idx.append(idx[-1] + REPLAY_STEP)
-    return idx
-
-
-def _latest(frames: list[Any], times: list[float], t: float) -> Any:
-    k = bisect.bisect_right(times, t + 1e-9) - 1
-    return frames[k] if k >= 0 else None
-
-
-def _replay(res: BatteryResults, row: dict[str, Any], index: int) -> str | None:
-    """One episode's replay block: HTML and its frames as a JSON script element."""
-    path = res.log_path(row)
-    if path is None:
-        return None
-    log = _read_log(path, _FULL_TOPICS)
-    if not log.ego:
-        return None
-    ego_t = [t for t, _e in log.ego]
-    users = {t: u for t, u in log.road_users}
-    metrics = {t: m for t, m in log.messages.get(TOPIC_METRICS, [])}
-    decisions = {t: d for t, d in log.messages.get(TOPIC_DECISION, [])}
-    ttc = [(_finite(metrics.get(t, {}).get("ttc_s")), i) for i, t in enumerate(ego_t)]
-    finite = [(v, i) for v, i in ttc if v is not None]
-    n = len(ego_t)
-    critical = n - 1 if row.get("collision") or not finite else min(finite)[1]
-    cams = {c: log.images.get(topic, []) for c, topic in zip(CAMERAS, _CAMERA_TOPICS,
-                                                              strict=True)}
-    cam_t = {c: [f.time_s for f in fr] for c, fr in cams.items()}
-    path_xy = np.asarray([[e.x_m, e.y_m] for _t, e in log.ego])
-    by_id: dict[str, list[np.ndarray]] = {}
-    for _t, u in log.road_users:
-        for j, uid in enumerate(u.ids):
-            by_id.setdefault(uid, []).append(u.xy_m[j])
-    top = TopDown(REPLAY_STYLE,
-                  tracks=[path_xy] + [_split_track(np.asarray(v)) for v in by_id.values()])
-    frames = []
-    window = _replay_window(n, critical)
-    for i in window:
-        t, ego = log.ego[i]
-        collided = bool(row.get("collision")) and i == n - 1
-        f: dict[str, Any] = {"top": data_uri(top.jpeg(ego, users.get(t), path_xy[:i + 1],
-                                                      collided=collided), "image/jpeg")}
-        for c in CAMERAS:
-            fr = _latest(cams[c], cam_t[c], t)
-            f[c] = data_uri(fr.jpeg, "image/jpeg") if fr is not None else None
-        ttc_s = _finite(metrics.get(t, {}).get("ttc_s"))
-        act = decisions.get(t, {}).get("action")
-        f["label"] = (f"t = {t:.1f} s   speed {ego.speed_mps:.1f} m/s   TTC "
-                      + (f"{ttc_s:.2f} s" if ttc_s is not None else "–")
-                      + (f"   co-pilot: {act}" if isinstance(act, str) else "")
-                      + ("   COLLISION" if collided else ""))
-        frames.append(f)
-    if not frames:
-        return None
-    start = min(range(len(window)), key=lambda k: abs(window[k] - critical))
-    first = frames[start]  # the page opens on the collision or the lowest TTC
-    views = []
-    for view in (*CAMERAS, "top"):
-        label = "top-down" if view == "top" else f"camera {view}"
-        src = first.get(view)
-        inner = (f'<img data-view="{view}" src="{src}" alt="{esc(label)}">' if src else
-                 f'<div class="none" data-view="{view}">no frames</div>')
-        views.append(f'<figure>{inner}<figcaption>{esc(label)}</figcaption></figure>')
-    rid = f"replay-{index}"
-    first_t, last_t = log.ego[window[0]][0], ego_t[-1]
-    return (f'<div class="replay" data-frames="{rid}"><h3>{esc(_title(row))}</h3>'
-            f'<p class="cmd"><code>{esc(row.get("rerun"))}</code></p>'
-            f'<div class="views">{"".join(views)}</div>'
-            f'<div class="controls"><button type="button" class="play">play</button>'
-            f'<input type="range" class="slider" min="0" max="{len(frames) - 1}" value="{start}" '
-            f'aria-label="frame">'
-            f'<span class="label">{esc(first["label"])}</span></div>'
-            f'<p class="note">{len(frames)} frames, every {REPLAY_STEP} ticks from '
-            f'{first_t:.1f} s (episode ends at {last_t:.1f} s); shown first: the '
-            + ("collision" if row.get("collision") else "lowest TTC") + '.</p>'
-            f'<script type="application/json" id="{rid}">{_script_json(frames)}</script></div>')
-
-
-# -- tables ---------------------------------------------------------------------------------
-
 def worst_table(rows: Sequence[dict[str, Any]]) -> str:
     if not rows:
         return '<p class="none">No finished episodes.</p>'
@@ -665,6 +277,7 @@ table.worst tr.collision td{background:#fdecec}table.worst td.cmd{padding-top:0}
 pre{white-space:pre-wrap;font-size:11px;max-height:260px;overflow:auto}
 """
 
+
 _JS = """
 (function(){
   document.querySelectorAll('.replay').forEach(function(box){
@@ -699,11 +312,11 @@ _JS = """
 
 def render(res: BatteryResults) -> str:
     """The whole page as a string."""
-    _LOGS.clear()
+    forget_logs()
     try:
         return _render(res)
     finally:
-        _LOGS.clear()
+        forget_logs()
 
 
 def _render(res: BatteryResults) -> str:
@@ -724,14 +337,14 @@ def _render(res: BatteryResults) -> str:
 
     worst = worst_rows(rows)
     shown = [r for r in worst if res.log_path(r) is not None][:REPLAY_EPISODES]
-    blocks = [b for b in (safe(_replay, r, i) for i, r in enumerate(shown)) if b]
+    blocks = [b for b in (safe(replay, r, i) for i, r in enumerate(shown)) if b]
     picks = _assisted_pick(rows)
     figure, caption = None, "no assisted episode with a log"
     for r in picks[:3]:
-        figure, caption = safe(_prediction_figure, r) or (None, "the figure failed (below)")
+        figure, caption = safe(prediction_figure, r) or (None, "the figure failed (below)")
         if figure is not None:
             break
-    timelines = [tl for tl in (safe(_timeline, r) for r in picks[:TIMELINE_EPISODES * 2])
+    timelines = [tl for tl in (safe(timeline, r) for r in picks[:TIMELINE_EPISODES * 2])
                  if tl is not None][:TIMELINE_EPISODES]
 
     parts = [_header(res), "<h2>KPIs</h2>",
@@ -739,7 +352,7 @@ def _render(res: BatteryResults) -> str:
              "per class and over the whole battery (kpis.json).</p>", kpi_table(res.kpis)]
 
     parts.append("<h2>Rates per scenario class</h2>")
-    parts.append(_img(plots.rates_by_class(res.kpis), "image/png",
+    parts.append(img(plots.rates_by_class(res.kpis), "image/png",
                       "intervention, nuisance and prevented rates per class", "plot"))
 
     parts.append("<h2>Risk and confidence</h2>")
@@ -747,7 +360,7 @@ def _render(res: BatteryResults) -> str:
                  "dashed: the driver's input held), and the prediction's confidence, every "
                  "tick of the assisted episodes with the most interventions "
                  "(/copilot/decision); interventions shaded red, warnings orange.</p>")
-    parts.append(_img(plots.risk_timelines(timelines), "image/png",
+    parts.append(img(plots.risk_timelines(timelines), "image/png",
                       "risk and confidence timelines", "plot"))
 
     parts.append("<h2>MPC solve times</h2>")
@@ -757,16 +370,16 @@ def _render(res: BatteryResults) -> str:
             continue
         ms = r.get("mpc_solve_ms")
         if ms is None:
-            timing = _read_json(res.episode_dir(r) / "timing.json")
+            timing = read_json(res.episode_dir(r) / "timing.json")
             ms = (timing.get("mpc") or {}).get("solve_ms")
         solve_ms += [float(v) for v in ms or [] if v is not None]
     parts.append('<p class="note">Wall-clock time of every MPC solve of the assisted '
                  "episodes (machine- and load-dependent).</p>")
-    parts.append(_img(plots.mpc_histogram(solve_ms), "image/png", "MPC solve-time histogram",
+    parts.append(img(plots.mpc_histogram(solve_ms), "image/png", "MPC solve-time histogram",
                       "plot"))
 
     parts.append("<h2>Predicted and true trajectories</h2>")
-    parts.append(_img(figure, "image/png", "predicted samples and true path", "plot"))
+    parts.append(img(figure, "image/png", "predicted samples and true path", "plot"))
     parts.append(f'<p class="note">{caption}</p>')
 
     parts.append("<h2>Replay</h2>")
@@ -866,3 +479,5 @@ def screenshot(page: Path, png: Path, *, width: int = 1300, full_page: bool = Tr
     if problems:
         raise InputError(str(page), "", "; ".join(problems))
     return png
+
+
