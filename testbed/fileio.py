@@ -59,6 +59,19 @@ def fsync_dir(path: str | Path) -> None:
         os.close(fd)
 
 
+def writable_dir(path: str | Path) -> str | None:
+    """Make folder ``path`` (and its parents) and check a file can be written in it: None
+    when it can, else why not (for the caller's error message). Writes nothing that stays."""
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as exc:
+        return f"cannot write into {path}: {exc.strerror or exc}"
+    return None
+
+
 def cache_root() -> Path:
     """Where built artefacts are cached (networks, exported models): ``$TESTBED_CACHE``,
     else ``~/.cache/testbed``."""

@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 
 def test_bench_quick_writes_valid_json(tmp_path: Path) -> None:
     out = tmp_path / "bench.json"
@@ -56,7 +58,9 @@ def test_machine_ceiling_measures_two_processes_against_one() -> None:
     c = machine_ceiling(0.2)
     assert c["alone_s"] > 0
     assert len(c["two_at_once_s"]) == 2
-    assert 0 < c["efficiency"] <= 2.0
+    # the figure is what it says: the time alone over the slower of the two at once
+    assert c["efficiency"] > 0
+    assert c["efficiency"] == pytest.approx(c["alone_s"] / max(c["two_at_once_s"]), rel=0.1)
     if c["steal_s"] is not None:
         assert c["steal_s"]["alone"] >= 0
         assert c["steal_s"]["two_at_once"] >= 0

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import shutil
-import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -152,16 +151,21 @@ def test_priority_junctions(nets: dict[str, sumolib.net.Net]) -> None:
     assert {c.getState() for c in stem} == {"m"}  # the stem yields
 
 
-def test_builds_are_reproducible_and_cached(tmp_path: Path) -> None:
+def test_builds_are_reproducible_and_cached(tmp_path: Path,
+                                            monkeypatch: pytest.MonkeyPatch) -> None:
     a = build_library_network("left_turn_lane", SignalConfig(), tmp_path / "a")
     b = build_library_network("left_turn_lane", SignalConfig(), tmp_path / "b")
     assert a.net_file.name == b.net_file.name
     assert a.net_file.read_bytes() == b.net_file.read_bytes()
     assert b"generated on" not in a.net_file.read_bytes()
     mtime = a.net_file.stat().st_mtime_ns
-    start = time.perf_counter()
+
+    def no_netconvert(*args: object, **kwargs: object) -> None:
+        raise AssertionError(f"the cached network was rebuilt: {args}")
+
+    # a cache hit runs no SUMO tool at all
+    monkeypatch.setattr(network.subprocess, "run", no_netconvert)
     again = build_library_network("left_turn_lane", SignalConfig(), tmp_path / "a")
-    assert time.perf_counter() - start < 0.5
     assert again == a
     assert again.net_file.stat().st_mtime_ns == mtime
     assert sorted(p.name for p in (tmp_path / "a").iterdir()) == [a.net_file.name]

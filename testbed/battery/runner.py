@@ -154,13 +154,21 @@ def _claim(out: Path, head: dict[str, Any], resume: bool) -> None:
                                       "another directory")
 
 
+#: What every row holds, failed or not (a row.json without them is not a row).
+ROW_KEYS = ("key", "job_id", "mode", "failed")
+
+
 def read_row(unit_dir: Path) -> dict[str, Any] | None:
-    """A done unit's row (None when the unit is not done, or its row is unreadable)."""
+    """A done unit's row, or None when the unit is not done: no row.json, one that is not
+    JSON, or JSON that is not this unit's row (then the unit runs again)."""
     try:
-        row: dict[str, Any] = json.loads((unit_dir / ROW).read_text())
-        return row
+        row = json.loads((unit_dir / ROW).read_text())
     except (OSError, ValueError):
         return None
+    if not (isinstance(row, dict) and all(k in row for k in ROW_KEYS)
+            and row["key"] == unit_dir.name):
+        return None
+    return row
 
 
 def store_row(unit: Unit, row: dict[str, Any]) -> None:

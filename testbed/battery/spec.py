@@ -48,6 +48,7 @@ from testbed.datatypes import Manoeuvre
 from testbed.errors import InputError
 from testbed.loop.setup import prepare
 from testbed.scenario import (
+    MAX_SEED,
     Backend,
     DriverConfig,
     FaultConfig,
@@ -139,12 +140,17 @@ class Sweep:
         _check_seeds(self.seeds)
 
 
+#: The most seeds a count may ask for (a battery that big is a typo more often than not).
+MAX_SEEDS = 100_000
+
+
 def _check_seeds(seeds: int | tuple[int, ...] | None) -> None:
-    if isinstance(seeds, int) and seeds < 1:
-        raise ValueError(f"seeds: a count must be >= 1, got {seeds}")
+    if isinstance(seeds, int) and not 1 <= seeds <= MAX_SEEDS:
+        raise ValueError(f"seeds: a count must be in [1, {MAX_SEEDS}], got {seeds}")
     if isinstance(seeds, tuple):
-        if not seeds or any(s < 0 for s in seeds):
-            raise ValueError(f"seeds: need at least one seed, all >= 0, got {list(seeds)}")
+        if not seeds or any(not 0 <= s <= MAX_SEED for s in seeds):
+            raise ValueError(f"seeds: need at least one seed, all in [0, {MAX_SEED}], got "
+                             f"{list(seeds)}")
         if len(set(seeds)) != len(seeds):
             raise ValueError(f"seeds: repeated seed in {list(seeds)}")
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from testbed.cli.common import check_model
 from testbed.errors import InputError
 from testbed.scenario import Backend, Mode
 
@@ -17,8 +18,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     # lazy: the command's libraries load only when it runs (`testbed --help` stays light)
     from testbed.loop.assist import model_path, say_untuned_gate
     from testbed.loop.episode import run_episode
-    from testbed.loop.outputs import write_outputs
-    from testbed.loop.setup import prepare
+    from testbed.loop.outputs import claim_out_dir, write_outputs
+    from testbed.loop.setup import EpisodeSetup, prepare
 
     out = Path(args.out)
     if out.exists() and not out.is_dir():
@@ -31,6 +32,17 @@ def _cmd_run(args: argparse.Namespace) -> int:
                                         "--paired")
     model = Path(args.model) if args.model else None
     common = {"seed": args.seed, "backend": Backend(args.backend) if args.backend else None}
+
+    def check_inputs(setup: EpisodeSetup) -> None:
+        """The model (loaded once), then --out: all before anything is written."""
+        path = model_path(setup) if setup.mode is Mode.ASSISTED else None
+        if path is not None:
+            check_model(path, "--model" if args.model else "assistance.model",
+                        "" if args.model else str(setup.scenario.source))
+        claim_out_dir(out, overwrite=args.overwrite)
+        if path is not None:
+            say_untuned_gate(path)
+
     if args.paired:
         # lazy: the command's libraries load only when it runs (`testbed --help` stays light)
         from testbed.loop.paired import run_paired
@@ -38,8 +50,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         # Both prepared (every input checked) before anything runs or is written.
         d_setup = prepare(Path(args.scenario), mode=Mode.DRIVER_ONLY, **common)
         a_setup = prepare(Path(args.scenario), mode=Mode.ASSISTED, model=model, **common)
-        say_untuned_gate(model_path(a_setup))
-        out.mkdir(parents=True, exist_ok=True)
+        check_inputs(a_setup)
         rec = run_paired(d_setup, a_setup, out)
         for side in ("driver_only", "assisted"):
             r = rec[side]
@@ -53,9 +64,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         return 0
     setup = prepare(Path(args.scenario), mode=Mode(args.mode) if args.mode else None,
                     model=model, **common)
-    if setup.mode is Mode.ASSISTED:
-        say_untuned_gate(model_path(setup))
-    out.mkdir(parents=True, exist_ok=True)
+    check_inputs(setup)
     # The log is written while the episode runs: .episode.mcap.partial until it finished.
     result = run_episode(setup, log_path=out / "episode.mcap")
     write_outputs(setup, result, out)
@@ -101,6 +110,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     run.add_argument("--model", default=None,
                      help="trained predictor file for the co-pilot (default: the "
                           "scenario's assistance.model, else the odometry stand-in)")
+    run.add_argument("--overwrite", action="store_true",
+                     help="replace the episode already in --out (other files are kept)")
     run.set_defaults(func=_cmd_run)
     renders = sub.add_parser("renders", help="camera contact sheets of every library "
                                              "intersection and weather")

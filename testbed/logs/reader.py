@@ -179,7 +179,35 @@ def _check_summary_crc(path: Path, stream: Any) -> None:
     stream.seek(0)
 
 
+#: MCAP's magic, and the Header record's opcode.
+_MAGIC = b"\x89MCAP0\r\n"
+_OP_HEADER = 0x01
+
+
+def _check_header(path: Path, stream: Any) -> None:
+    """The file opens with the magic and a Header record whose length is exactly its two
+    strings (profile, library): the seeking reader starts from the footer and would read
+    a file whose header is damaged as fine."""
+    stream.seek(0)
+    head = stream.read(len(_MAGIC) + 9)
+    try:
+        if head[:len(_MAGIC)] != _MAGIC or head[len(_MAGIC)] != _OP_HEADER:
+            raise ValueError("it does not open with the MCAP magic and a Header record")
+        (length,) = struct.unpack_from("<Q", head, len(_MAGIC) + 1)
+        body = stream.read(min(length, 1 << 16))
+        (n_profile,) = struct.unpack_from("<I", body, 0)
+        (n_library,) = struct.unpack_from("<I", body, 4 + n_profile)
+        if length != 8 + n_profile + n_library:
+            raise ValueError(f"the Header record says {length} bytes, its fields "
+                             f"{8 + n_profile + n_library}")
+    except (ValueError, struct.error, IndexError) as err:
+        raise LogError(f"{path}: corrupt log: header: {err}") from err
+    finally:
+        stream.seek(0)
+
+
 def _finished_records(path: Path, stream: Any) -> list[_Record]:
+    _check_header(path, stream)
     _check_summary_crc(path, stream)
     reader = SeekingReader(stream, validate_crcs=True, record_size_limit=_size(stream))
     summary = reader.get_summary()

@@ -19,6 +19,8 @@ import shutil
 import tempfile
 from pathlib import Path
 
+from testbed.errors import InputError
+from testbed.fileio import writable_dir
 from testbed.loop.result import EpisodeResult
 from testbed.loop.setup import EpisodeSetup
 from testbed.reports.trajectory import plot_trajectory as draw_trajectory
@@ -75,6 +77,37 @@ def timing_record(result: EpisodeResult) -> dict[str, object]:
     return {"ticks": int(result.timing.get("ticks", 0.0)),
             "reset_s": round(result.timing.get("reset", 0.0), 4),
             "stage_ms": stages, **result.copilot_timing}
+
+
+#: What ``testbed run`` writes into ``--out`` (one episode, or a pair's folders).
+EPISODE_FILES = ("summary.json", "timing.json", "trace.csv", "trajectory.png", "episode.mcap",
+                 ".episode.mcap.partial", "paired.json", "driver-only", "assisted")
+
+
+def claim_out_dir(out: Path, overwrite: bool = False) -> None:
+    """Check ``--out`` before anything runs: a folder (made if missing) that a file can be
+    written in, holding no other episode unless ``overwrite`` (then its episode files
+    are removed; other files are kept).
+
+    Raises:
+        InputError: naming ``--out``: not a folder, not writable, or another episode there.
+    """
+    if out.exists() and not out.is_dir():
+        raise InputError("--out", "", f"{out} exists and is not a directory")
+    held = [n for n in EPISODE_FILES if (out / n).exists()] if out.is_dir() else []
+    if held and not overwrite:
+        raise InputError("--out", "", f"{out} already holds an episode ({', '.join(held)});"
+                                      " pass --overwrite to replace it, or choose another "
+                                      "directory")
+    why = writable_dir(out)
+    if why is not None:
+        raise InputError("--out", "", why)
+    for name in held:
+        p = out / name
+        if p.is_dir():
+            shutil.rmtree(p)
+        else:
+            p.unlink()
 
 
 def write_outputs(setup: EpisodeSetup, result: EpisodeResult, out_dir: Path) -> None:

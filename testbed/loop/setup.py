@@ -15,7 +15,7 @@ import numpy as np
 
 from testbed.drivers import PROFILES, DriverParams
 from testbed.errors import InputError
-from testbed.scenario import Backend, Mode, Scenario, load_scenario
+from testbed.scenario import MAX_SEED, Backend, Mode, Scenario, load_scenario
 from testbed.sim.base import World
 from testbed.sim.worlds import WorldInputs, build_world_inputs, world_class
 
@@ -81,8 +81,9 @@ def prepare(scenario: Scenario | str | Path, *, seed: int | None = None,
         raise InputError("--model", "", "a predictor model is used only with --mode assisted")
     if mode is Mode.ASSISTED:
         _check_assistance(scenario, model)
-    if seed is not None and seed < 0:
-        raise InputError("--seed", "", f"must be >= 0, got {seed}")
+    if seed is not None and not 0 <= seed <= MAX_SEED:
+        raise InputError("--seed", "", f"must be in [0, {MAX_SEED}] (SUMO's seeds are 32-bit"
+                                       f" signed integers), got {seed}")
     try:
         params = PROFILES.get(scenario.driver.profile)
     except KeyError as exc:

@@ -21,6 +21,8 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
+import pickle
+import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -424,10 +426,11 @@ class TrajectoryModel:
         if not path.is_file():
             raise InputError(str(path), "", "model file not found")
         try:
-            payload = torch.load(path, map_location="cpu", weights_only=True)
+            with warnings.catch_warnings():  # torch's notes on foreign pickles: see below
+                warnings.simplefilter("ignore")
+                payload = torch.load(path, map_location="cpu", weights_only=True)
         except Exception as err:  # torch raises many kinds for a corrupt or foreign file
-            raise InputError(str(path), "", f"not a testbed model file ({type(err).__name__}:"
-                                            f" {_first_line(err)})") from None
+            raise InputError(str(path), "", _unreadable(err)) from None
         if not isinstance(payload, dict) or payload.get("format") != FORMAT:
             raise InputError(str(path), "format", f"not a {FORMAT} file")
         if payload.get("version") != FORMAT_VERSION:
@@ -444,3 +447,16 @@ class TrajectoryModel:
             raise InputError(str(path), "", f"model file does not match its spec: "
                                             f"{_first_line(err)}") from None
         return model.eval()
+
+
+def _unreadable(err: Exception) -> str:
+    """Why torch could not read a file as a model, in the user's words. torch's advice for
+    a pickle of other objects (to load it with ``weights_only=False``, which would run the
+    code it carries) is not passed on: such a file is not a testbed model."""
+    text = str(err)
+    if isinstance(err, pickle.UnpicklingError) or "weights_only" in text:
+        return ("not a testbed model file: not tensors torch reads safely (random bytes, or "
+                "a pickle of other Python objects; nothing in it was loaded or run)")
+    if not text.strip() or isinstance(err, EOFError):
+        return "not a testbed model file (empty or cut short)"
+    return f"not a testbed model file ({type(err).__name__}: {_first_line(err)})"

@@ -67,6 +67,24 @@ def _non_negative(name: str, value: float) -> None:
         raise ValueError(f"{name}: must be >= 0, got {value}")
 
 
+def _within(name: str, value: float, low: float, high: float, *, open_low: bool = False
+            ) -> None:
+    """``value`` in [low, high] ((low, high] with ``open_low``): the sane range of a field,
+    so that an absurd value is refused at once instead of running for minutes."""
+    ok = math.isfinite(value) and (value > low if open_low else value >= low) and value <= high
+    if not ok:
+        bracket = "(" if open_low else "["
+        raise ValueError(f"{name}: must be in {bracket}{low:g}, {high:g}], got {value}")
+
+
+#: The seeds every backend takes (SUMO's ``--seed`` is a 32-bit signed integer).
+MAX_SEED = 2**31 - 1
+#: The most vehicles per hour of one approach or flow (a few saturated lanes).
+MAX_VPH = 5000.0
+#: The longest episode, and the longest warm-up, fault onset or duration.
+MAX_DURATION_S = 3600.0
+
+
 @dataclass(frozen=True, slots=True)
 class NetworkConfig:
     """Exactly one of ``library`` (a name under scenarios/networks) or ``file`` (a
@@ -93,10 +111,10 @@ class SignalConfig:
     left_green_s: float = 8.0
 
     def __post_init__(self) -> None:
-        _positive("green_s", self.green_s)
-        _positive("amber_s", self.amber_s)
-        _non_negative("all_red_s", self.all_red_s)
-        _non_negative("left_green_s", self.left_green_s)
+        _within("green_s", self.green_s, 0.0, 300.0, open_low=True)
+        _within("amber_s", self.amber_s, 0.0, 10.0, open_low=True)
+        _within("all_red_s", self.all_red_s, 0.0, 30.0)
+        _within("left_green_s", self.left_green_s, 0.0, 300.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -118,9 +136,9 @@ class EgoConfig:
     def __post_init__(self) -> None:
         if self.exit is None and self.manoeuvre is None:
             raise ValueError("give 'exit' or 'manoeuvre'")
-        _non_negative("initial_speed_mps", self.initial_speed_mps)
-        _non_negative("depart_pos_m", self.depart_pos_m)
-        _positive("goal_past_junction_m", self.goal_past_junction_m)
+        _within("initial_speed_mps", self.initial_speed_mps, 0.0, 40.0)
+        _within("depart_pos_m", self.depart_pos_m, 0.0, 2000.0)
+        _within("goal_past_junction_m", self.goal_past_junction_m, 0.0, 500.0, open_low=True)
 
 
 @dataclass(frozen=True, slots=True)
@@ -150,7 +168,7 @@ class FlowConfig:
     vehs_per_hour: float
 
     def __post_init__(self) -> None:
-        _non_negative("vehs_per_hour", self.vehs_per_hour)
+        _within("vehs_per_hour", self.vehs_per_hour, 0.0, MAX_VPH)
 
 
 VEHICLE_KINDS = ("passenger", "truck", "motorcycle")
@@ -180,8 +198,8 @@ class TrafficConfig:
     warmup_s: tuple[float, float] = (40.0, 100.0)
 
     def __post_init__(self) -> None:
-        _non_negative("approach_vph", self.approach_vph)
-        _non_negative("density", self.density)
+        _within("approach_vph", self.approach_vph, 0.0, MAX_VPH)
+        _within("density", self.density, 0.0, 10.0)
         unknown = sorted(set(self.vehicle_mix) - set(VEHICLE_KINDS))
         if unknown:
             raise ValueError(f"vehicle_mix: unknown kind(s) {unknown}; known: {VEHICLE_KINDS}")
@@ -240,8 +258,8 @@ class FaultConfig:
     duration_s: float
 
     def __post_init__(self) -> None:
-        _non_negative("onset_s", self.onset_s)
-        _positive("duration_s", self.duration_s)
+        _within("onset_s", self.onset_s, 0.0, MAX_DURATION_S)
+        _within("duration_s", self.duration_s, 0.0, MAX_DURATION_S, open_low=True)
 
 
 #: The gate settings a scenario's ``assistance`` (and ``testbed paired-eval --gate``) can
@@ -282,7 +300,8 @@ class AssistanceConfig:
             raise ValueError(f"assistance.onset_ticks: must be in [1, 50], got "
                              f"{self.onset_ticks}")
         if self.mpc_deadline_s is not None:
-            _positive("assistance.mpc_deadline_s", self.mpc_deadline_s)
+            _within("assistance.mpc_deadline_s", self.mpc_deadline_s, 0.0, 10.0,
+                    open_low=True)
         for name in ("p_on", "min_confidence"):
             v = getattr(self, name)
             if v is not None and not (math.isfinite(v) and 0.0 < v <= 1.0):
@@ -325,11 +344,11 @@ class Scenario:
     source: str = ""
 
     def __post_init__(self) -> None:
-        _positive("duration_s", self.duration_s)
+        _within("duration_s", self.duration_s, 0.0, MAX_DURATION_S, open_low=True)
         if not (0.01 <= self.step_s <= 0.5):
             raise ValueError(f"step_s: must be in [0.01, 0.5], got {self.step_s}")
-        if self.seed < 0:
-            raise ValueError(f"seed: must be >= 0, got {self.seed}")
+        if not 0 <= self.seed <= MAX_SEED:
+            raise ValueError(f"seed: must be in [0, {MAX_SEED}], got {self.seed}")
 
     @property
     def base_dir(self) -> Path:
