@@ -10,11 +10,13 @@ Two ways to compare, per rate KPI, overall and per scenario class:
 - ``exact`` (the default when the fingerprint is unchanged: same code, same model, same
   battery and seeds): episodes are deterministic, so every count must be equal; any
   difference is reported (it means non-determinism or a change the fingerprint misses).
-- ``stat`` (otherwise): a one-sided Fisher exact test of the current count against the
-  baseline's, in the KPI's bad direction (:data:`WORSE`), at level ``alpha``
-  (default 0.05); the rates the project tracks in both directions (intervention, warning
-  and hazard rates: too many interventions are a nuisance, too few miss hazards; a
-  changed hazard rate means the drivers changed) are tested two-sided. More failed
+- ``stat`` (otherwise; the only mode for a folder of another battery than the baseline's,
+  and only when asked for with ``--mode stat``): a one-sided Fisher exact test of the
+  current count against the baseline's, in the KPI's bad direction (:data:`WORSE`), at
+  level ``alpha`` (default 0.05); the rates the project tracks in both directions
+  (intervention, warning and collision rates: too many interventions are a nuisance, too
+  few miss hazards; a changed driver-only collision rate means the drivers changed) are
+  tested two-sided. More failed
   episodes than the baseline is always a regression.
 
 The MPC solve-time KPIs depend on the machine and are shown, never judged.
@@ -169,6 +171,10 @@ def compare(baseline: dict[str, Any], current: dict[str, Any], *, mode: str = "a
         raise InputError("--mode", "", f"unknown mode {mode!r} (auto, exact or stat)")
     if not (math.isfinite(alpha) and 0.0 < alpha < 1.0):
         raise InputError("--alpha", "", f"must be in (0, 1), got {alpha}")
+    other = other_battery(baseline, current)
+    if other is not None and mode != "stat":
+        raise InputError("--baseline", "", f"{other}; pass --mode stat to compare them all "
+                                           "the same")
     same = all(baseline.get(k) == current.get(k) for k in _FINGERPRINT)
     if mode == "exact" and not same:
         changed = [k for k in _FINGERPRINT if baseline.get(k) != current.get(k)]
@@ -187,6 +193,18 @@ def compare(baseline: dict[str, Any], current: dict[str, Any], *, mode: str = "a
                             None, exact and b.get("episodes") != c.get("episodes")))
         checks.extend(_compare_group(name, b, c, exact, alpha))
     return ("exact" if exact else "stat"), checks
+
+
+def other_battery(baseline: dict[str, Any], current: dict[str, Any]) -> str | None:
+    """What differs when the folder's battery is not the baseline's (another name, or
+    other units: scenarios, sweep values or seeds), else None."""
+    if baseline.get("battery") != current.get("battery"):
+        return (f"the baseline is of battery {baseline.get('battery')!r}, the folder holds "
+                f"battery {current.get('battery')!r}")
+    if baseline.get("units_sha256") != current.get("units_sha256"):
+        return (f"the baseline's battery {baseline.get('battery')!r} ran other episodes "
+                "(scenarios, sweep values or seeds) than the folder's")
+    return None
 
 
 def table(checks: list[Check], only_regressed: bool = False) -> str:

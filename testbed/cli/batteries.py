@@ -33,6 +33,7 @@ def _cmd_regress(args: argparse.Namespace) -> int:
         compare,
         current_of,
         load_baseline,
+        other_battery,
         table,
         write_baseline,
     )
@@ -44,8 +45,11 @@ def _cmd_regress(args: argparse.Namespace) -> int:
         write_baseline(out, baseline)
         print(f"baseline written: {baseline}")
         return 0
-    mode, checks = compare(load_baseline(baseline), current_of(out), mode=args.mode,
-                           alpha=args.alpha)
+    base, cur = load_baseline(baseline), current_of(out)
+    mode, checks = compare(base, cur, mode=args.mode, alpha=args.alpha)
+    other = other_battery(base, cur)
+    if other is not None:
+        print(f"note: {other}: compared in stat mode as asked", file=sys.stderr)
     bad = [c for c in checks if c.regressed]
     print(table(checks, only_regressed=not args.verbose and bool(bad)) if bad or args.verbose
           else f"{len(checks)} checks ({mode} mode): no regression against {baseline}")
