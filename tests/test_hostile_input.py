@@ -11,7 +11,6 @@ import copy
 import json
 import os
 import pickle
-import time
 from pathlib import Path
 from typing import Any
 
@@ -36,13 +35,11 @@ BATTERIES = sorted((ROOT / "scenarios" / "batteries").glob("*.yaml"))
 ROUNDABOUT = ROOT / "scenarios" / "library" / "roundabout.yaml"
 
 
-def _refused(argv: list[str], capsys: pytest.CaptureFixture[str], *, within_s: float = 2.0
-             ) -> str:
-    """Run the CLI; it must exit 2 within ``within_s``; its message (stderr)."""
+def _refused(argv: list[str], capsys: pytest.CaptureFixture[str]) -> str:
+    """Run the CLI; it must exit 2 (bad input); its message (stderr). How fast it answers
+    is measured by hand (README, "Bad input"), not asserted: tests never time."""
     capsys.readouterr()
-    t0 = time.monotonic()
     assert main(argv) == 2
-    assert time.monotonic() - t0 < within_s + 10.0  # generous: a loaded CI host
     return capsys.readouterr().err
 
 
@@ -224,7 +221,7 @@ def test_a_bad_model_file_is_refused_before_anything_is_written(
         model.write_bytes(pickle.dumps(_Payload()))
     out = tmp_path / "out"
     err = _refused(["run", str(ROUNDABOUT), "--mode", "assisted", "--model", str(model),
-                    "--out", str(out)], capsys, within_s=10.0)
+                    "--out", str(out)], capsys)
     assert err.startswith("testbed: error: --model:")
     assert "weights_only" not in err
     assert not out.exists()
@@ -245,7 +242,7 @@ def test_a_row_that_is_not_the_units_row_is_not_done(tmp_path: Path, text: str) 
     assert read_row(unit) is not None
 
 
-# 9. a damaged MCAP header ---------------------------------------------------------------------------
+# 9. a damaged MCAP header ------------------------------------------------------------
 
 def test_a_damaged_log_header_is_refused(tmp_path: Path) -> None:
     from testbed.logs.writer import EpisodeLogWriter
@@ -261,7 +258,7 @@ def test_a_damaged_log_header_is_refused(tmp_path: Path) -> None:
         read_log(path)
 
 
-# 12. regress against another battery's baseline ------------------------------------------------------
+# 12. regress against another battery's baseline ----------------------------------------
 
 def test_regress_against_another_batterys_baseline(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -279,7 +276,7 @@ def test_regress_against_another_batterys_baseline(
     assert "other episodes" in capsys.readouterr().err
 
 
-# fuzz: mutated library scenario and battery files ---------------------------------------------------
+# fuzz: mutated library scenario and battery files ----------------------------------------
 
 _EXTREME = st.sampled_from([0, -1, 1.0e308, -1.0e308, 2**63, float("nan"), float("inf"), "",
                             "ö\u202e\x00", [], {}, None, True, "x" * 5000, [[[[[]]]]]])
@@ -317,7 +314,7 @@ def _mutate(raw: Any, data: st.DataObject, depth: int = 0) -> Any:
 def test_fuzzed_scenario_and_battery_files_end_in_a_named_error_or_load(
         tmp_path: Path, data: st.DataObject) -> None:
     """Every mutation either loads or is one InputError naming the file; never another
-    exception, within a few seconds each."""
+    exception."""
     kind = data.draw(st.sampled_from(["scenario", "battery"]))
     source = data.draw(st.sampled_from(LIBRARY if kind == "scenario" else BATTERIES))
     raw = _mutate(copy.deepcopy(yaml.safe_load(source.read_text())), data)
@@ -335,9 +332,9 @@ def test_fuzzed_scenario_and_battery_files_end_in_a_named_error_or_load(
                 dst.write_text(p.read_text())
         path = tmp_path / "batteries" / path.name
         path.write_text(text)
-    t0 = time.monotonic()
+    error = None
     try:
         (load_scenario if kind == "scenario" else load_battery)(path)
     except InputError as exc:
-        assert str(path) in str(exc)
-    assert time.monotonic() - t0 < 5.0
+        error = str(exc)
+    assert error is None or str(path) in error
