@@ -338,3 +338,48 @@ def test_fuzzed_scenario_and_battery_files_end_in_a_named_error_or_load(
     except InputError as exc:
         error = str(exc)
     assert error is None or str(path) in error
+
+
+# 10. a signalised junction where the ego's movement has no signal ------------------------------
+
+FREE_RIGHT = """<connections>
+  <connection from="S2C" to="C2E" fromLane="0" toLane="0" uncontrolled="true"/>
+  <connection from="S2C" to="C2N" fromLane="0" toLane="0"/>
+  <connection from="S2C" to="C2W" fromLane="0" toLane="0"/>
+</connections>
+"""
+
+
+@pytest.mark.slow
+def test_a_free_right_turn_at_a_signalised_junction_runs(tmp_path: Path) -> None:
+    """A user network whose junction is signalised but whose connection for the ego has
+    no signal (an uncontrolled free right turn; OpenStreetMap imports have many): the
+    driver reads its foes' lights from their own controller and drives through."""
+    import subprocess
+
+    from testbed.loop.episode import run_episode
+    from testbed.loop.setup import prepare
+    from testbed.sim.network import netconvert_binary
+
+    src = ROOT / "scenarios" / "networks" / "four_way_signalised"
+    (tmp_path / "con.xml").write_text(FREE_RIGHT)
+    subprocess.run([str(netconvert_binary()), "-n", str(src / "net.nod.xml"),
+                    "-e", str(src / "net.edg.xml"), "-x", str(tmp_path / "con.xml"),
+                    "-o", str(tmp_path / "free.net.xml"), "--no-turnarounds", "true"],
+                   check=True, capture_output=True)
+    assert 'uncontrolled="1"' in (tmp_path / "free.net.xml").read_text()
+    scenario = tmp_path / "free.yaml"
+    scenario.write_text(yaml.safe_dump({
+        "name": "free_right", "network": {"file": "free.net.xml"},
+        "ego": {"entry": "S2C", "exit": "C2E"}, "duration_s": 60,
+        "traffic": {"flows": [
+            {"entry": "W2C", "exit": "C2E", "vehs_per_hour": 600},
+            {"entry": "N2C", "exit": "C2S", "vehs_per_hour": 400},
+            {"entry": "E2C", "exit": "C2W", "vehs_per_hour": 400}]}}))
+    setup = prepare(scenario, seed=1)
+    crossing = setup.route.crossings[0]
+    assert not crossing.signalised  # the ego's movement has no signal...
+    assert any(fe.tls_id for foes in crossing.foe_lanes.values() for fe in foes)  # ...its foes do
+    result = run_episode(setup)
+    assert result.summary["outcome"] == "goal"
+    assert max(t.n_others for t in result.ticks) > 0  # through traffic, not an empty world

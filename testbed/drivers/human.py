@@ -85,8 +85,9 @@ class HumanDriver:
         # The junctions ahead (the driver acts on the next one; a few are looked at).
         upcoming = [(i, c) for i, c in enumerate(route.crossings) if s_front < c.s_exit][:3]
         for i, c in upcoming:
-            if c.signalised:
-                cues.signals[i] = lights[c.tls_id][c.tls_link]
+            state = lights.get(c.tls_id) if c.signalised else None
+            if state is not None and c.tls_link < len(state):
+                cues.signals[i] = state[c.tls_link]
         if len(others) == 0:
             return cues
         lane_start = route.lane_start_s
@@ -126,8 +127,9 @@ class HumanDriver:
                     if fe.directions and not (fe.directions & dirs):
                         continue
                     if fe.tls_link >= 0 and not internal:
-                        foe_light = lights[c.tls_id][fe.tls_link]
-                        if foe_light in "rRu":
+                        # the foe's own controller: the ego's movement may have none
+                        state = lights.get(fe.tls_id or c.tls_id, "")
+                        if fe.tls_link < len(state) and state[fe.tls_link] in "rRu":
                             continue  # it has red: trust that it stops
                     cues.foes.setdefault(i, []).append(
                         (fe.conflict, fe.dist_m - lane_pos[j], speeds[j], accels[j],

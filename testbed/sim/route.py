@@ -44,6 +44,9 @@ class FoeLane:
             that cross the ego; empty means every movement from this lane does.
         ego_yields: SUMO's right of way: the ego must give way to this movement.
         tls_link: the foe movement's signal link index (-1 if unsignalised).
+        tls_id: the signal controller of the foe movement ('' if unsignalised); at a
+            signalised junction the ego's own movement may be unsignalised (a free right
+            turn, a connection without a link index), so this is the foe's own.
     """
 
     conflict: int
@@ -51,6 +54,7 @@ class FoeLane:
     directions: frozenset[str]
     ego_yields: bool
     tls_link: int
+    tls_id: str = ""
 
 
 @dataclass(frozen=True, slots=True)
@@ -333,17 +337,19 @@ def _crossing(net: sumolib.net.Net, ego_conn: sumolib.net.connection.Connection,
                 ego_yields = bool(node.forbids(foe, ego_conn))
                 k = len(conflict_s)
                 conflict_s.append(s_c)
+                foe_tls = foe.getTLSID() or ""
                 entry = FoeLane(k, lane.getLength() + d_foe, frozenset(foe.getDirection()),
-                                ego_yields, foe.getTLLinkIndex() if foe.getTLSID() else -1)
+                                ego_yields, foe.getTLLinkIndex() if foe_tls else -1, foe_tls)
                 foe_lanes.setdefault(lane.getID(), []).append(entry)
                 acc = 0.0
                 for vid in foe_via:
                     # In the junction the movement is known: no indicator needed.
                     foe_lanes.setdefault(vid, []).append(
-                        FoeLane(k, d_foe - acc, frozenset(), ego_yields, entry.tls_link))
+                        FoeLane(k, d_foe - acc, frozenset(), ego_yields, entry.tls_link,
+                                foe_tls))
                     acc += float(LineString(net.getLane(vid).getShape()).length)
                 _add_upstream(lane, lane.getLength() + d_foe, k, ego_yields, entry.tls_link,
-                              foe_lanes)
+                              foe_tls, foe_lanes)
     return JunctionCrossing(
         junction_id=node.getID(), s_stop=s_stop, s_exit=s_exit,
         tls_id=ego_conn.getTLSID() or "",
@@ -382,7 +388,7 @@ def conflict_zone(ego_line: LineString, foe_line: LineString) -> tuple[float, fl
 
 
 def _add_upstream(lane: sumolib.net.lane.Lane, dist: float, k: int, ego_yields: bool,
-                  tls_link: int, foe_lanes: dict[str, list[FoeLane]]) -> None:
+                  tls_link: int, tls_id: str, foe_lanes: dict[str, list[FoeLane]]) -> None:
     """Lanes further upstream whose traffic may continue onto ``lane`` (roundabouts have
     short circulating edges, so the next conflicting car is often two edges away)."""
     frontier = [(lane, dist)]
@@ -397,7 +403,7 @@ def _add_upstream(lane: sumolib.net.lane.Lane, dist: float, k: int, ego_yields: 
             seen.add(inc.getID())
             d_up = d + inc.getLength()
             foe_lanes.setdefault(inc.getID(), []).append(
-                FoeLane(k, d_up, frozenset(), ego_yields, tls_link))
+                FoeLane(k, d_up, frozenset(), ego_yields, tls_link, tls_id))
             frontier.append((inc, d_up))
 
 
