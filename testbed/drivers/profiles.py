@@ -12,6 +12,13 @@ from dataclasses import dataclass
 
 from testbed.registry import Registry
 
+#: The largest sane value of each parameter, by name or by unit suffix: beyond these a
+#: driver is not a human driver any more (and an episode would run for minutes doing
+#: nothing, or divide by a glance of a day).
+_MAX = {"s": 30.0, "mps2": 15.0, "m": 100.0, "mps": 40.0, "rad": 0.5,
+        "glance_rate_per_s": 10.0, "glance_sigma": 5.0, "speed_factor": 2.0,
+        "overlook_prob": 1.0, "gap_factor": 10.0}
+
 
 @dataclass(frozen=True, slots=True)
 class DriverParams:
@@ -92,10 +99,10 @@ class DriverParams:
                      "lookahead_s", "min_lookahead_m"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0")
-        if self.speed_factor > 2.0:
-            raise ValueError("speed_factor must be <= 2")
-        if self.overlook_prob > 1.0:
-            raise ValueError("overlook_prob must be <= 1")
+        for f in dataclasses.fields(self):
+            high = _MAX.get(f.name, _MAX.get(f.name.rsplit("_", 1)[-1], math.inf))
+            if getattr(self, f.name) > high:
+                raise ValueError(f"{f.name} must be <= {high:g}, got {getattr(self, f.name)}")
 
     def with_overrides(self, overrides: dict[str, float], where: str = "driver.params"
                        ) -> DriverParams:

@@ -13,6 +13,18 @@ from enum import StrEnum
 
 from pydantic import ConfigDict
 
+#: The fastest sensor rate and the longest latency a scenario may ask for (a CAN bus
+#: sends at about 100 Hz, cameras at 10 to 60 Hz; latencies are milliseconds).
+MAX_RATE_HZ = 10_000.0
+MAX_LATENCY_S = 10.0
+
+
+def _check_bounded(owner: str, rate_hz: float, latency_s: float) -> None:
+    if rate_hz > MAX_RATE_HZ:
+        raise ValueError(f"{owner}.rate_hz: must be <= {MAX_RATE_HZ:g}, got {rate_hz}")
+    if latency_s > MAX_LATENCY_S:
+        raise ValueError(f"{owner}.latency_s: must be <= {MAX_LATENCY_S:g}, got {latency_s}")
+
 # --- camera ------------------------------------------------------------------------------
 
 _STRICT = ConfigDict(extra="forbid")
@@ -89,8 +101,8 @@ class CameraConfig:
     def __post_init__(self) -> None:
         if not (16 <= self.width_px <= 4096 and 16 <= self.height_px <= 4096):
             raise ValueError("width_px: width_px and height_px must be in [16, 4096]")
-        if not (math.isfinite(self.rate_hz) and self.rate_hz > 0.0):
-            raise ValueError(f"rate_hz: must be positive, got {self.rate_hz}")
+        if not (math.isfinite(self.rate_hz) and 0.0 < self.rate_hz <= MAX_RATE_HZ):
+            raise ValueError(f"rate_hz: must be in (0, {MAX_RATE_HZ:g}], got {self.rate_hz}")
         if not self.mounts:
             raise ValueError("mounts: at least one camera")
         names = [m.name for m in self.mounts]
@@ -168,6 +180,7 @@ class CanConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"CanConfig.{name}: must be a positive number, got {v}")
+        _check_bounded("CanConfig", self.rate_hz, self.latency_s)
 
 
 # --- gnss --------------------------------------------------------------------------------
@@ -198,8 +211,12 @@ class GnssConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"GnssConfig.{name}: must be a finite number >= 0, got {v}")
-        if not (math.isfinite(self.rate_hz) and self.rate_hz > 0.0):
-            raise ValueError(f"GnssConfig.rate_hz: must be positive, got {self.rate_hz}")
+        if not (math.isfinite(self.rate_hz) and 0.0 < self.rate_hz <= MAX_RATE_HZ):
+            raise ValueError(f"GnssConfig.rate_hz: must be in (0, {MAX_RATE_HZ:g}], got "
+                             f"{self.rate_hz}")
+        if self.latency_s > MAX_LATENCY_S:
+            raise ValueError(f"GnssConfig.latency_s: must be <= {MAX_LATENCY_S:g}, got "
+                             f"{self.latency_s}")
 
     @property
     def position_sigma_m(self) -> float:
@@ -251,6 +268,7 @@ class ImuConfig:
                 raise ValueError(f"ImuConfig.{name}: must be a finite number >= 0, got {v}")
         if not (math.isfinite(self.rate_hz) and self.rate_hz > 0.0):
             raise ValueError(f"ImuConfig.rate_hz: must be positive, got {self.rate_hz}")
+        _check_bounded("ImuConfig", self.rate_hz, self.latency_s)
 
 
 IDEAL_IMU = ImuConfig(0.0, 0.0, 0.0, 0.0, 0.0)
