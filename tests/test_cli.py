@@ -433,13 +433,19 @@ def test_good_run_user_network(tmp_path: Path, cache_dir: Path) -> None:
     assert summary["manoeuvre"] == "straight"
 
 
-def test_rerun_into_existing_out_replaces_files(tmp_path: Path, cache_dir: Path) -> None:
+def test_rerun_into_existing_out_needs_overwrite(tmp_path: Path, cache_dir: Path) -> None:
+    """An --out holding an episode is the user's: refused (exit 2, untouched) unless
+    --overwrite, which replaces the episode and keeps the user's other files."""
     out = tmp_path / "run"
     out.mkdir()
     (out / "summary.json").write_text("stale")
     (out / "notes.txt").write_text("mine")
-    proc = run_sub(["run", str(LIBRARY_SCENARIO), "--seed", "1", "--out", str(out)],
-                   cache_dir)
+    argv = ["run", str(LIBRARY_SCENARIO), "--seed", "1", "--out", str(out)]
+    proc = run_sub(argv, cache_dir)
+    assert proc.returncode == 2
+    assert "--overwrite" in proc.stderr
+    assert (out / "summary.json").read_text() == "stale"
+    proc = run_sub([*argv, "--overwrite"], cache_dir)
     assert proc.returncode == 0, proc.stderr
     assert json.loads((out / "summary.json").read_text())["seed"] == 1
     assert (out / "notes.txt").read_text() == "mine"
