@@ -154,12 +154,18 @@ def test_seeds_beyond_32_bits_are_bad_input(tmp_path: Path,
 
 # 5, 6. --out: another episode there, or a folder that cannot be written ---------------------------
 
-def test_run_refuses_a_folder_holding_another_episode(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def _occupied(tmp_path: Path) -> Path:
+    """An --out holding another episode's summary and a file of the user's."""
     out = tmp_path / "out"
     out.mkdir()
     (out / "summary.json").write_text('{"mine": true}')
     (out / "notes.txt").write_text("keep me")
+    return out
+
+
+def test_run_refuses_a_folder_holding_another_episode(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = _occupied(tmp_path)
     err = _refused(["run", str(ROUNDABOUT), "--out", str(out)], capsys)
     assert "--out" in err
     assert "--overwrite" in err
@@ -170,10 +176,7 @@ def test_run_refuses_a_folder_holding_another_episode(
 @pytest.mark.slow
 def test_overwrite_replaces_the_episode_and_keeps_other_files(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    out = tmp_path / "out"
-    out.mkdir()
-    (out / "summary.json").write_text('{"mine": true}')
-    (out / "notes.txt").write_text("keep me")
+    out = _occupied(tmp_path)
     short = _with(ROUNDABOUT, tmp_path, {"duration_s": 2.0})
     assert main(["run", str(short), "--out", str(out), "--overwrite"]) == 0
     assert json.loads((out / "summary.json").read_text())["scenario"] == "roundabout_left"
