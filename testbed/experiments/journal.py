@@ -43,7 +43,7 @@ def open_journal(path: Path, header: dict[str, Any], wanted: set[str], resume: b
         return {}
     if not resume:
         raise InputError("--out", str(path.parent), f"{path.name} holds an earlier run: pass "
-                         "--resume to continue it, or choose another --out or --name")
+                         "--resume to continue it, or choose another --out")
     lines = path.read_text().splitlines()
     try:
         first = json.loads(lines[0])["header"] if lines else None
