@@ -41,7 +41,7 @@ from testbed.battery.regress import code_sha256
 from testbed.battery.spec import Battery, EpisodeJob, plan
 from testbed.errors import InputError
 from testbed.fileio import atomic_path, write_atomic
-from testbed.loop.assist import say_untuned_gate
+from testbed.loop.assist import check_model, say_untuned_gate
 from testbed.metrics.kpis import battery_kpis
 from testbed.reports.report import write_report
 from testbed.scenario import Mode
@@ -86,18 +86,6 @@ class BatteryResult:
 
 def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
-def _check_model(model: Path | None, source: str) -> None:
-    if model is None:
-        return
-    if not model.is_file():
-        raise InputError(source, "model", f"model file not found: {model}")
-    # lazy: torch loads only when the battery names a model
-    from testbed.predict.model import TrajectoryModel
-
-    TrajectoryModel.load(model)  # InputError naming the file: wrong version, corrupt
-    say_untuned_gate(model)
 
 
 def units_of(battery: Battery, jobs: list[EpisodeJob], out: Path, model: Path | None,
@@ -252,7 +240,12 @@ def run_battery(path: str | Path, out: str | Path, *, workers: int = 1,
     battery, jobs = plan(path)
     src = str(path)
     model_path = Path(model).resolve() if model is not None else battery.model_path()
-    _check_model(model_path, "--model" if model is not None else src)
+    if model_path is not None:  # read once, before anything is written
+        if model is not None:
+            check_model(model_path, "--model")
+        else:
+            check_model(model_path, "model", src)
+        say_untuned_gate(model_path)
     units = units_of(battery, jobs, out, model_path, path)
     if only:
         known = {u.key for u in units}

@@ -24,32 +24,16 @@ def _scenario_files(paths: list[str]) -> None:
             raise InputError(s, "", "scenario file not found")
 
 
-def check_model(path: Path, option: str, source: str = "") -> None:
-    """Load the model file ``path`` once to check it; an InputError names ``option`` (and
-    the file that set it, ``source``) and says what is wrong with the file."""
-    # lazy: torch loads only when a model is given
-    from testbed.predict.model import TrajectoryModel
-
-    if not path.is_file():
-        raise InputError(source or option, option if source else "",
-                         f"model file not found: {path}")
-    try:
-        TrajectoryModel.load(path)
-    except InputError as exc:
-        raise InputError(source or option, option if source else "",
-                         f"{path}: {exc.message}") from None
-
-
 def _model_file(value: str | None, gate_note: bool = True) -> str | None:
     """The ``--model`` file, resolved, once it has loaded (None without one); with
     ``gate_note``, the user is told when the co-pilot's gate was not tuned for it."""
     if not value:
         return None
+    # lazy: the command's libraries load only when it runs (`testbed --help` stays light)
+    from testbed.loop.assist import check_model, say_untuned_gate
+
     path = Path(value).resolve()
     check_model(path, "--model")
     if gate_note:
-        # lazy: the command's libraries load only when it runs (`testbed --help` stays light)
-        from testbed.loop.assist import say_untuned_gate
-
         say_untuned_gate(path)
     return str(path)

@@ -9,14 +9,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from testbed.cli.common import check_model
 from testbed.errors import InputError
 from testbed.scenario import Backend, Mode
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
     # lazy: the command's libraries load only when it runs (`testbed --help` stays light)
-    from testbed.loop.assist import model_path, say_untuned_gate
+    from testbed.loop.assist import check_model, model_path, say_untuned_gate
     from testbed.loop.episode import run_episode
     from testbed.loop.outputs import claim_out_dir, write_outputs
     from testbed.loop.setup import EpisodeSetup, prepare

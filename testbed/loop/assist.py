@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING
 from testbed.control.base import CoPilot, PassThrough
 from testbed.control.corridor import Corridor
 from testbed.control.gate import MODEL_GATE, MODEL_GATE_TUNED_FOR, with_onset
+from testbed.errors import InputError
 from testbed.loop.setup import EpisodeSetup
 from testbed.predict.base import ModelPredictor
 from testbed.predict.odometry import OdometryPredictor
@@ -49,6 +50,22 @@ def untuned_gate_note(path: Path) -> str | None:
     return (f"note: {path.name} is not the model the co-pilot's gate was tuned for (the "
             "shipped results/models/default.pt); tune one for it with `testbed tune-gate "
             "... --model` and set the result in the scenarios' assistance settings")
+
+
+def check_model(path: Path, option: str, source: str = "") -> None:
+    """Load the model file ``path`` once to check it, before anything runs or is written;
+    an InputError names ``option`` (the ``--model`` option, or the key of file ``source``
+    that set it) and says what is wrong with the file."""
+    # lazy: torch loads only when a model is given
+    from testbed.predict.model import TrajectoryModel
+
+    where = (source, option) if source else (option, "")
+    if not path.is_file():
+        raise InputError(*where, f"model file not found: {path}")
+    try:
+        TrajectoryModel.load(path)
+    except InputError as exc:
+        raise InputError(*where, f"{path}: {exc.message}") from None
 
 
 def say_untuned_gate(path: Path | None) -> None:
