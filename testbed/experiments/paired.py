@@ -66,10 +66,10 @@ def run_job(job: PairedJob) -> dict[str, Any]:
     if shadow:
         assert isinstance(copilot, ParallelAutonomy)
         copilot.shadow = True
-    result = run_episode(setup, copilot)
-    if isinstance(copilot, ParallelAutonomy) and shadow:
+        result = run_episode(setup, copilot)
         return {**shadow_record(result, copilot.decisions), "scenario_file": job.scenario,
                 "mode": SHADOW, "failed": False}
+    result = run_episode(setup, copilot)
     interventions = copilot.interventions if isinstance(copilot, ParallelAutonomy) else []
     return {**result.summary, "scenario_file": job.scenario, "failed": False,
             "solve_ms": [iv.solve_s * 1e3 for iv in interventions]}
@@ -126,8 +126,6 @@ def paired_eval(scenarios: list[str], profile: str, seeds: int, workers: int, ou
     return result
 
 
-_pct = percent
-
 
 def table_md(result: dict[str, Any]) -> str:
     """The evaluation as a Markdown table (one row per class, then overall)."""
@@ -136,12 +134,12 @@ def table_md(result: dict[str, Any]) -> str:
     lines = [head, "|" + "---|" * 10]
     rows = [*result["by_class"].items(), ("**overall**", result["overall"])]
     for name, r in rows:
-        lines.append(f"| {name} | {r['pairs']} | {r['hazardous']} | {_pct(r['made_safe_rate'])}"
-                     f" | {_pct(r['no_collision_rate'])} | "
-                     f"{_pct(r['collision_prevented_rate'])} | "
-                     f"{_pct(r['induced_rate_all_pairs'])} | "
-                     f"{_pct(r['induced_offroad_rate'])} | "
-                     f"{_pct(r['nuisance_rate'])} | {r['lead_time_s_median'] or '-'} |")
+        lines.append(f"| {name} | {r['pairs']} | {r['hazardous']} | {percent(r['made_safe_rate'])}"
+                     f" | {percent(r['no_collision_rate'])} | "
+                     f"{percent(r['collision_prevented_rate'])} | "
+                     f"{percent(r['induced_rate_all_pairs'])} | "
+                     f"{percent(r['induced_offroad_rate'])} | "
+                     f"{percent(r['nuisance_rate'])} | {r['lead_time_s_median'] or '-'} |")
     m = result["mpc"]
     lines.append("")
     lines.append(f"MPC in closed loop: {m['solves']} solves, p50 {m['p50_ms']} ms, p99 "
